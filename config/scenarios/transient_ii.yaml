@@ -1,0 +1,10 @@
+# Transient II: omega shutdown (q = 0.1 1/s), k2 = 8 N/m as printed, so c = +1 1/s^2 (ERRATA #8): R_y oscillates.
+# Paper sample data: m = 1 kg, k1 = 10 N/m, L = 1 m, H = 3 m, omega0 = 3 rad/s, J_z = 1 kg m^2.
+# x0 = 0 m, v0 = 1 m/s: the paper gives no initial state for I-V (ERRATA #16, #21).
+# Usable as a --params-file of the sim node and by blade_osc.load_scenario('transient_ii').
+/**:
+  ros__parameters:
+    k2: 8.0
+    brake_torque: 0.3
+    damping: 1.0
+    duration: 10.0

@@ -1,0 +1,10 @@
+# Transient V: constant omega (q = 0), k2 = 10 N/m (blank in the paper, ERRATA #16): damped oscillations for 0 < A < 2.
+# Paper sample data: m = 1 kg, k1 = 10 N/m, L = 1 m, H = 3 m, omega0 = 3 rad/s, J_z = 1 kg m^2.
+# x0 = 0 m, v0 = 1 m/s: the paper gives no initial state for I-V (ERRATA #16, #21).
+# Usable as a --params-file of the sim node and by blade_osc.load_scenario('transient_v').
+/**:
+  ros__parameters:
+    k2: 10.0
+    brake_torque: 0.0
+    damping: 1.0
+    duration: 10.0
