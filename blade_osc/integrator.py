@@ -1,0 +1,117 @@
+"""Fixed-step integrator for the real-time loop and for batch runs.
+
+Classic fourth-order Runge-Kutta at a fixed step. Time is t_start + k*dt
+from an integer step counter, so a long real-time run never accumulates
+rounding drift in t. The state lives in a preallocated list of floats that
+is updated in place: for a five-element state, plain float arithmetic is
+several times faster than numpy's per-call overhead.
+
+Shaped like scipy.integrate.OdeSolver: `step()` returns None or a message,
+`status` is 'running', 'finished' or 'failed', `t` and `y` read the state.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .dynamics import Coefficients, initial_state, reactions
+from .omega_law import OmegaRamp, brake_law
+from .params import RigParams
+
+
+class RigIntegrator:
+    order = 4
+
+    def __init__(self, params: RigParams, dt: float, omega_law: OmegaRamp | None = None,
+                 t_bound: float = math.inf):
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f'dt = {dt} s: must be a finite number > 0')
+        self.dt = dt
+        self.t_bound = t_bound
+        self.params = params
+        self.coefficients = Coefficients.of(params)
+        self.omega_law = omega_law if omega_law is not None else brake_law(params)
+        self.t_start = self.omega_law.t_start
+        self.step_count = 0
+        self.state = initial_state(params)
+        self.status = 'running'
+        self.message = None
+
+    @property
+    def t(self) -> float:
+        return self.t_start + self.step_count * self.dt
+
+    @property
+    def y(self) -> np.ndarray:
+        return np.array(self.state)
+
+    def set_params(self, params: RigParams) -> None:
+        """Apply new coefficients from the next step on (the state is kept)."""
+        self.params = params
+        self.coefficients = Coefficients.of(params)
+
+    def advance(self, t: float, state, h: float) -> tuple[float, ...]:
+        """One RK4 step of size h from (t, state); commits nothing."""
+        c = self.coefficients
+        law = self.omega_law
+        damping, k2, axial, k1, g = (c.damping_rate, c.k2_rate, c.axial_accel,
+                                     c.k1_rate, c.gravity)
+        _, x, v, z, w = state
+        half = 0.5 * h
+        w1, _ = law.at(t)
+        w2, _ = law.at(t + half)
+        w3, _ = law.at(t + h)
+        # x and z are decoupled, and omega does not depend on the state, so the
+        # four stages are written out per component.
+        a1 = axial - damping * v - (k2 - w1 * w1) * x
+        x2 = x + half * v
+        v2 = v + half * a1
+        a2 = axial - damping * v2 - (k2 - w2 * w2) * x2
+        x3 = x + half * v2
+        v3 = v + half * a2
+        a3 = axial - damping * v3 - (k2 - w2 * w2) * x3
+        x4 = x + h * v3
+        v4 = v + h * a3
+        a4 = axial - damping * v4 - (k2 - w3 * w3) * x4
+        b1 = -k1 * z - g
+        z2 = z + half * w
+        wz2 = w + half * b1
+        b2 = -k1 * z2 - g
+        z3 = z + half * wz2
+        wz3 = w + half * b2
+        b3 = -k1 * z3 - g
+        z4 = z + h * wz3
+        wz4 = w + h * b3
+        b4 = -k1 * z4 - g
+        sixth = h / 6.0
+        return (state[0] + sixth * (w1 + 4.0 * w2 + w3),
+                x + sixth * (v + 2.0 * (v2 + v3) + v4),
+                v + sixth * (a1 + 2.0 * (a2 + a3) + a4),
+                z + sixth * (w + 2.0 * (wz2 + wz3) + wz4),
+                w + sixth * (b1 + 2.0 * (b2 + b3) + b4))
+
+    def step(self) -> str | None:
+        """Advance one dt. A non-finite result is not committed: status 'failed'."""
+        if self.status != 'running':
+            raise RuntimeError(f'step() on a {self.status} integrator')
+        new = self.advance(self.t, self.state, self.dt)
+        if not all(map(math.isfinite, new)):
+            self.status = 'failed'
+            self.message = f'state diverged at t = {self.t:.6f} s'
+            return self.message
+        self.state[:] = new
+        self.step_count += 1
+        if self.t >= self.t_bound:
+            self.status = 'finished'
+        return None
+
+    def omega(self) -> tuple[float, float]:
+        """(omega, omega_dot) now."""
+        return self.omega_law.at(self.t)
+
+    def reactions(self) -> tuple[float, float]:
+        """(R_y, R_z) now, N."""
+        omega, omega_dot = self.omega_law.at(self.t)
+        _, x, xdot, z, _ = self.state
+        return reactions(self.coefficients, omega, omega_dot, x, xdot, z)
