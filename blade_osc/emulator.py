@@ -127,6 +127,8 @@ class Emulator:
         return None
 
     def set_max_angular_accel(self, value: float) -> None:
+        if not (math.isfinite(value) and value > 0.0):
+            raise ValueError(f'max_angular_accel = {value}: must be a finite number > 0')
         self.limits.max_angular_accel = value
         if self.mode == 'omega':  # re-plan the ramp at the new slew rate
             omega, _ = self.omega()
@@ -150,8 +152,11 @@ class Emulator:
             return
         state = integrator.state
         if self.latched_at:
-            state[1], state[2] = self.latched_at, 0.0
-            return
+            if self.limits.end_stop == 'bounce' and self._pulled_inward():
+                self.latched_at = 0.0  # resting on the stop, now pulled off it
+            else:
+                state[1], state[2] = self.latched_at, 0.0
+                return
         length = self.params.half_length
         if abs(state[1]) < length:
             return
@@ -174,6 +179,14 @@ class Emulator:
                 return
         self.latched_at = side
         state[1], state[2] = side, 0.0
+
+    def _pulled_inward(self) -> bool:
+        """Whether the axial forces on a bead resting at the stop point inward."""
+        c = self.integrator.coefficients
+        omega, _ = self.omega()
+        side = self.latched_at
+        accel = c.axial_accel - (c.k2_rate - omega * omega) * side
+        return accel * side < 0.0
 
     def counters(self) -> dict:
         return {'commands_accepted': sum(self.accepted.values()),

@@ -92,4 +92,5 @@ def time_of_angle(params, theta: float) -> float:
                          f'{law.angle(law.t_stop)} rad')
     # theta = omega0 t + rate t^2 / 2, root written so it does not cancel for small rate
     omega0 = params.omega0
-    return 2.0 * theta / (omega0 + math.sqrt(omega0 * omega0 + 2.0 * law.rate * theta))
+    # max(): at the stop angle itself rounding can make the radicand -1e-16
+    return 2.0 * theta / (omega0 + math.sqrt(max(0.0, omega0 * omega0 + 2.0 * law.rate * theta)))

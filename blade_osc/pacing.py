@@ -16,7 +16,9 @@ class Pacer:
         self.real_time_factor = real_time_factor
         self.steps_per_wakeup = steps_per_wakeup
         self.max_catch_up = max_catch_up
-        self.overruns = 0  # wake-ups that found more than one period of steps due
+        # Wake-ups that found a whole extra period of steps due (a missed
+        # slot): jitter of a step or two is normal and not counted.
+        self.overruns = 0
         self.throttled = 0  # wake-ups that hit max_catch_up (sim time lags the wall)
         self.anchor_ns = 0
         self.anchor_step = 0
@@ -39,7 +41,7 @@ class Pacer:
 
     def steps_due(self, now_ns: int, step_count: int) -> int:
         due = self.target(now_ns) - step_count
-        if due > self.steps_per_wakeup:
+        if due >= 2 * self.steps_per_wakeup:
             self.overruns += 1
         if due > self.max_catch_up:
             self.throttled += 1

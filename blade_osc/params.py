@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
 
 
@@ -113,11 +114,14 @@ def field_problem(name: str, value) -> str | None:
     spec = FIELDS.get(name)
     if spec is None:
         return f'{name}: unknown rig parameter (known: {", ".join(FIELDS)})'
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        try:
-            value = float(value)
-        except (TypeError, ValueError):
-            return f'{name} = {value!r}: must be a real number in {spec.unit}'
+    # bool is an int to Python, and a string is no number: refuse both
+    # rather than read True as 1 kg.
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return f'{name} = {value!r}: must be a real number in {spec.unit}'
+    try:
+        value = float(value)
+    except OverflowError:
+        value = math.inf
     if not math.isfinite(value) or not spec.low <= value <= spec.high:
         return (f'{name} = {value} {spec.unit}: must be a finite number in '
                 f'[{spec.low:g}, {spec.high:g}] {spec.unit}')

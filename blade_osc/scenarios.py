@@ -43,16 +43,19 @@ def scenario_names() -> list[str]:
     return sorted(p.stem for p in (config_dir() / 'scenarios').glob('*.yaml'))
 
 
-def read_ros_parameters(path: Path) -> dict:
-    """The `/**: ros__parameters:` mapping of a ROS parameter file."""
+def read_ros_parameters(path: Path, node_name: str = 'blade_sim') -> dict:
+    """The parameters a ROS parameter file gives node `node_name`: its
+    `/**: ros__parameters:` section, overridden by its own `node_name:` one."""
     with open(path, encoding='utf-8') as stream:
         document = yaml.safe_load(stream)
-    try:
-        values = document['/**']['ros__parameters']
-    except (TypeError, KeyError):
-        raise ValueError(f'{path}: expected a "/**: ros__parameters:" mapping') from None
-    if not isinstance(values, dict):
-        raise ValueError(f'{path}: ros__parameters must be a mapping')
+    if not isinstance(document, dict) or '/**' not in document:
+        raise ValueError(f'{path}: expected a "/**: ros__parameters:" mapping')
+    values = {}
+    for section in ('/**', node_name):
+        entries = (document.get(section) or {}).get('ros__parameters', {})
+        if not isinstance(entries, dict):
+            raise ValueError(f'{path}: {section}: ros__parameters must be a mapping')
+        values.update(entries)
     return values
 
 

@@ -47,6 +47,8 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
     """Integrate from t = 0 to t_end (or to the exit from the rod) at step dt."""
     if not (math.isfinite(t_end) and t_end > 0.0):
         raise ValueError(f't_end = {t_end} s: must be a finite number > 0')
+    if omega_law is not None and omega_law.t_start != 0.0:
+        raise ValueError(f'omega_law starts at t = {omega_law.t_start} s; simulate() starts at 0')
     integrator = RigIntegrator(params, dt, omega_law)
     n_steps = int(math.ceil(t_end / dt - 1e-9))
     rows = np.empty((n_steps + 1, 5))

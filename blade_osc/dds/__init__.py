@@ -21,6 +21,7 @@ def use_loopback_profile(environ=os.environ) -> bool:
     if environ.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
         return False  # the user's own profile wins
     environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(PROFILE)
+    environ['FASTDDS_DEFAULT_PROFILES_FILE'] = str(PROFILE)  # the name newer Fast DDS reads
     # LOCALHOST would make rmw_fastrtps add its own UDP transport on 0.0.0.0
     # next to the profile's, which puts traffic back on the network.
     environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'

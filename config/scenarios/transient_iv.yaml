@@ -7,4 +7,6 @@
     k2: 8.0
     brake_torque: -0.3
     damping: 1.0
-    duration: 10.0
+blade_sim:
+  ros__parameters:
+    duration: 10.0  # s of sim time, then the simulator pauses

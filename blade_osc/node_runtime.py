@@ -1,0 +1,64 @@
+"""What every executable of the package does around its node: keep DDS on
+loopback (before rclpy starts), init rclpy with the command line's --ros-args,
+spin on the chosen executor, and shut down cleanly on Ctrl-C or SIGTERM.
+"""
+from __future__ import annotations
+
+import sys
+
+from .dds import use_loopback_profile
+
+
+class ConfigError(Exception):
+    """A parameter file or parameter the node cannot start with; says which and why."""
+
+
+def make_executor(kind: str = 'events'):
+    """'events': rclpy's EventsExecutor (measured at about a third of the
+    SingleThreadedExecutor's CPU for a 1 kHz timer here); 'single': the
+    SingleThreadedExecutor."""
+    import rclpy.executors
+    if kind == 'events':
+        from rclpy.experimental.events_executor import EventsExecutor
+        return EventsExecutor()
+    if kind == 'single':
+        return rclpy.executors.SingleThreadedExecutor()
+    raise ValueError(f'executor {kind!r}: must be "events" or "single"')
+
+
+def spin(executor) -> None:
+    """Spin until shutdown. The EventsExecutor of these wheels busy-loops in
+    spin() without ever firing timers, and in an untimed
+    spin_until_future_complete() it misses the shutdown on SIGINT/SIGTERM; a
+    timed wait in a loop does neither (measured: ~3 % CPU for a 1 kHz timer)."""
+    import rclpy
+    import rclpy.task
+    never = rclpy.task.Future()
+    while rclpy.ok():
+        executor.spin_until_future_complete(never, timeout_sec=0.25)
+
+
+def run_node(node_class, args=None, executor: str | None = None) -> int:
+    use_loopback_profile()
+    import os
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=sys.argv if args is None else args)
+    try:
+        node = node_class()
+    except ConfigError as error:
+        print(f'{node_class.__name__}: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    spinner = make_executor(executor or os.environ.get('BLADE_OSC_EXECUTOR', 'events'))
+    spinner.add_node(node)
+    try:
+        spin(spinner)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

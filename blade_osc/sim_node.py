@@ -1,0 +1,375 @@
+"""blade_sim: the rig in real time over ROS 2 (executable `sim`).
+
+Integrates the bead with the core's fixed-step RK4 at `integration_rate` on
+the steady clock, scaled by `real_time_factor`; sim time is step_count*dt and
+stamps every message, and /clock carries it so that other nodes can run with
+use_sim_time:=true (as with Gazebo).
+
+Topics (relative names, so a namespace or remapping moves them together):
+  subscribes  brake_torque  std_msgs/Float64  N*m   > 0 brakes, < 0 drives
+              omega_cmd     std_msgs/Float64  rad/s setpoint, tracked at max_angular_accel
+  publishes   joint_states     sensor_msgs/JointState     rotor_joint, bead_joint, lift_joint
+              reaction_wrench  geometry_msgs/WrenchStamped frame `rod`: force (0, R_y, R_z)
+              /clock           rosgraph_msgs/Clock         when publish_clock
+              /diagnostics     diagnostic_msgs/DiagnosticArray  1 Hz and on a level change
+Services: ~/reset (Trigger), ~/pause (SetBool), ~/step (Trigger, only while paused).
+The README documents the parameters, efforts, QoS and what applies when.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import SetBool, Trigger
+
+from .emulator import END_STOPS, Emulator, Limits
+from .node_runtime import ConfigError, run_node
+from .pacing import Pacer
+from .params import FIELDS, RigParams
+from .scenarios import config_dir, read_ros_parameters
+
+JOINT_NAMES = ['rotor_joint', 'bead_joint', 'lift_joint']
+HARDWARE_ID = 'blade_rig'
+# Applied from the next step.
+LIVE_FIELDS = {'damping', 'k1', 'k2', 'axial_force', 'gravity'}
+# Accepted at once, used from the next ~/reset: they define the start of a run.
+INITIAL_FIELDS = {'omega0', 'brake_torque', 'x0', 'v0', 'z0', 'zdot0'}
+# Read-only: they change what the monitor and the URDF assume about the rig.
+STRUCTURAL_FIELDS = {'mass', 'half_length', 'shaft_inertia', 'shaft_height'}
+assert LIVE_FIELDS | INITIAL_FIELDS | STRUCTURAL_FIELDS == set(FIELDS)
+
+# name: (default, description, range or choices, read_only)
+SIM_PARAMETERS = {
+    'integration_rate': (1000, 'integration steps per second of sim time, Hz', (10, 100000), True),
+    'publish_rate': (100, 'state publications per second of sim time, Hz; must divide '
+                     'integration_rate', (1, 100000), True),
+    'real_time_factor': (1.0, 'sim seconds per wall-clock second', (0.01, 1000.0), False),
+    'publish_clock': (True, 'publish /clock with the sim time', None, True),
+    'max_catch_up': (0.1, 'most sim time integrated in one wake-up after a late one, s',
+                     (0.001, 10.0), False),
+    'max_brake_torque': (10.0, 'largest |brake_torque| command accepted, N*m', (1e-6, 1e6), False),
+    'max_omega': (100.0, 'largest |omega_cmd| accepted, rad/s', (1e-6, 1e4), False),
+    'max_angular_accel': (1.0, 'slew rate at which omega tracks omega_cmd, rad/s^2',
+                          (1e-6, 1e6), False),
+    'duration': (0.0, 'pause when sim time reaches this, s (0: run until stopped)',
+                 (0.0, 1e9), False),
+    'end_stop': ('halt', 'at |x| = L the bead halts there (halt) or rebounds (bounce)',
+                 END_STOPS, False),
+    'restitution': (0.5, 'rebound speed / impact speed for end_stop = bounce', (0.0, 1.0), False),
+}
+LIMIT_NAMES = ('max_brake_torque', 'max_omega', 'max_angular_accel', 'end_stop', 'restitution')
+# Parameters rclpy declares itself.
+BUILTIN_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
+
+
+def descriptor(name: str, description: str, bounds, read_only: bool, value) -> ParameterDescriptor:
+    result = ParameterDescriptor(name=name, description=description, read_only=read_only)
+    if isinstance(value, bool):
+        result.type = ParameterType.PARAMETER_BOOL
+    elif isinstance(value, int):
+        result.type = ParameterType.PARAMETER_INTEGER
+        result.integer_range = [IntegerRange(from_value=bounds[0], to_value=bounds[1], step=1)]
+    elif isinstance(value, float):
+        result.type = ParameterType.PARAMETER_DOUBLE
+        result.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
+                                                          to_value=float(bounds[1]))]
+    else:
+        result.type = ParameterType.PARAMETER_STRING
+        result.additional_constraints = 'one of: ' + ', '.join(bounds)
+    return result
+
+
+def package_defaults() -> dict:
+    """Defaults of config/rig.yaml, the one place the rig's defaults are set."""
+    return read_ros_parameters(config_dir() / 'rig.yaml')
+
+
+def stamp_of(step_count: int, integration_rate: int) -> Time:
+    nanoseconds = step_count * 1_000_000_000 // integration_rate
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__('blade_sim', **kwargs)
+        self._ready = False
+        self._declare_all()
+        get = self._value
+        rate = get('integration_rate')
+        publish_rate = get('publish_rate')
+        if publish_rate > rate or rate % publish_rate:
+            raise ConfigError(f'publish_rate = {publish_rate} Hz must divide integration_rate '
+                              f'= {rate} Hz (states are published on whole steps)')
+        self.integration_rate = rate
+        self.steps_per_publish = rate // publish_rate
+        dt = 1.0 / rate
+        try:
+            params = RigParams(**{name: get(name) for name in FIELDS})
+            limits = Limits(**{name: get(name) for name in LIMIT_NAMES})
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+        self.emulator = Emulator(params, dt, limits)
+        self.pacer = Pacer(dt, get('real_time_factor'), self.steps_per_publish,
+                           max(1, round(get('max_catch_up') * rate)))
+        self.paused = False
+        self.halt_reason = None
+        self._last_level = None
+        self._refusals_since_log = 0
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', reliable)
+        self.wrench_pub = self.create_publisher(WrenchStamped, 'reaction_wrench', reliable)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
+        self.clock_pub = (self.create_publisher(Clock, '/clock', reliable)
+                          if get('publish_clock') else None)
+        self.create_subscription(Float64, 'brake_torque', self._on_brake_torque, reliable)
+        self.create_subscription(Float64, 'omega_cmd', self._on_omega_cmd, reliable)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(SetBool, '~/pause', self._on_pause)
+        self.create_service(Trigger, '~/step', self._on_step)
+
+        # Messages are built once and refilled: this runs up to 1 kHz.
+        self.joint_msg = JointState(name=list(JOINT_NAMES))
+        self.wrench_msg = WrenchStamped()
+        self.wrench_msg.header.frame_id = 'rod'
+        self.clock_msg = Clock()
+
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._ready = True
+        period = 1.0 / (publish_rate * self.pacer.real_time_factor)
+        self.timer = self.create_timer(period, self._on_wakeup,
+                                       clock=rclpy.clock.Clock(
+                                           clock_type=rclpy.clock.ClockType.STEADY_TIME))
+        self.diagnostics_timer = self.create_timer(
+            1.0, self._publish_diagnostics,
+            clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
+        self.pacer.start(time.monotonic_ns(), 0)
+        self._publish_state()
+        self.get_logger().info(
+            f'rig running: {rate} Hz integration, {publish_rate} Hz publishing, '
+            f'real_time_factor {self.pacer.real_time_factor}')
+
+    # -- parameters -------------------------------------------------------
+    def _declare_all(self) -> None:
+        defaults = package_defaults()
+        specs = {name: (defaults.get(name, getattr(RigParams, name)),
+                        f'{spec.description}, {spec.unit}', (spec.low, spec.high),
+                        name in STRUCTURAL_FIELDS)
+                 for name, spec in FIELDS.items()}
+        specs.update({name: (defaults.get(name, value), description, bounds, read_only)
+                      for name, (value, description, bounds, read_only)
+                      in SIM_PARAMETERS.items()})
+        overrides = set(getattr(self, '_parameter_overrides', {}))
+        unknown = sorted(overrides - set(specs) - BUILTIN_PARAMETERS)
+        if unknown:
+            raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}; known: '
+                              f'{", ".join(sorted(specs))}')
+        for name, (value, description, bounds, read_only) in specs.items():
+            try:
+                self.declare_parameter(name, value,
+                                       descriptor(name, description, bounds, read_only, value))
+            except InvalidParameterTypeException as error:
+                raise ConfigError(f'parameter {name}: wrong type ({error}); '
+                                  f'expected a value like {value!r}') from None
+            except (InvalidParameterValueException, ParameterException) as error:
+                raise ConfigError(f'parameter {name}: {error}') from None
+
+    def _value(self, name: str):
+        return self.get_parameter(name).value
+
+    def _check_parameters(self, changes) -> SetParametersResult:
+        if not self._ready:
+            return SetParametersResult(successful=True)
+        rig = {c.name: c.value for c in changes if c.name in FIELDS}
+        try:
+            if rig:
+                self.emulator.params.replace(**rig)
+            limits = {c.name: c.value for c in changes if c.name in LIMIT_NAMES}
+            if limits:
+                Limits(**{**vars(self.emulator.limits), **limits})
+        except (ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, changes) -> None:
+        if not self._ready:
+            return
+        rig = {c.name: c.value for c in changes if c.name in FIELDS}
+        if rig:
+            self.emulator.set_params(self.emulator.params.replace(**rig))
+            waiting = sorted(set(rig) & INITIAL_FIELDS)
+            if waiting:
+                self.get_logger().info(f'{", ".join(waiting)} apply from the next ~/reset')
+        for change in changes:
+            if change.name == 'max_angular_accel':
+                self.emulator.set_max_angular_accel(change.value)
+            elif change.name in LIMIT_NAMES:
+                setattr(self.emulator.limits, change.name, change.value)
+            elif change.name == 'real_time_factor':
+                self.pacer.set_real_time_factor(time.monotonic_ns(), self.emulator.step_count,
+                                                change.value)
+                self.timer.timer_period_ns = int(
+                    1e9 * self.steps_per_publish / (self.integration_rate * change.value))
+            elif change.name == 'max_catch_up':
+                self.pacer.max_catch_up = max(1, round(change.value * self.integration_rate))
+
+    # -- commands -----------------------------------------------------------
+    def _on_brake_torque(self, msg: Float64) -> None:
+        self._log_refusal(self.emulator.command_brake_torque(float(msg.data)))
+
+    def _on_omega_cmd(self, msg: Float64) -> None:
+        self._log_refusal(self.emulator.command_omega(float(msg.data)))
+
+    def _log_refusal(self, reason: str | None) -> None:
+        if reason is None:
+            return
+        # Throttled, so a flood of bad commands cannot flood the log; the
+        # count of every refusal is in the diagnostics.
+        self._refusals_since_log += 1
+        self.get_logger().warning(
+            f'{reason} ({self._refusals_since_log} refused since the last such message, '
+            f'{self.emulator.counters()["commands_refused"]} in all)',
+            throttle_duration_sec=1.0)
+
+    # -- the real-time loop ---------------------------------------------------
+    def _on_wakeup(self) -> None:
+        if self.paused or self.halt_reason:
+            return
+        emulator = self.emulator
+        due = self.pacer.steps_due(time.monotonic_ns(), emulator.step_count)
+        duration = self._value('duration')
+        if duration > 0.0:
+            due = min(due, round(duration * self.integration_rate) - emulator.step_count)
+            if due <= 0:
+                self.paused = True
+                self.get_logger().info(f'duration reached: paused at t = {emulator.t:.6f} s')
+                self._publish_diagnostics()
+                return
+        # Integrate up to each publication instant and publish it, so a late
+        # wake-up publishes every sample it missed, at its own sim time.
+        while due > 0:
+            chunk = min(due, self.steps_per_publish - emulator.step_count % self.steps_per_publish)
+            if not emulator.advance(chunk):
+                self._halt(emulator.failure)
+                return
+            due -= chunk
+            if emulator.step_count % self.steps_per_publish == 0:
+                self._publish_state()
+                if self.halt_reason:
+                    return
+
+    def _publish_state(self) -> None:
+        emulator = self.emulator
+        theta, x, xdot, z, zdot = emulator.state
+        omega, _ = emulator.omega()
+        r_y, r_z = emulator.reactions()
+        efforts = emulator.efforts()
+        values = (theta, x, xdot, z, zdot, omega, r_y, r_z) + efforts
+        if not all(map(math.isfinite, values)):
+            self._halt(f'non-finite state at t = {emulator.t:.6f} s: {values}')
+            return
+        stamp = stamp_of(emulator.step_count, self.integration_rate)
+        if self.clock_pub is not None:
+            self.clock_msg.clock = stamp
+            self.clock_pub.publish(self.clock_msg)
+        joint = self.joint_msg
+        joint.header.stamp = stamp
+        joint.position = [theta, x, z]
+        joint.velocity = [omega, xdot, zdot]
+        joint.effort = list(efforts)
+        self.joint_pub.publish(joint)
+        wrench = self.wrench_msg
+        wrench.header.stamp = stamp
+        wrench.wrench.force.y = r_y
+        wrench.wrench.force.z = r_z
+        self.wrench_pub.publish(wrench)
+
+    def _halt(self, reason: str) -> None:
+        self.halt_reason = reason
+        self.get_logger().error(f'halted: {reason}; call ~/reset to start again')
+        self._publish_diagnostics()
+
+    # -- services ---------------------------------------------------------------
+    def _on_reset(self, request, response):
+        self.emulator.reset()
+        self.halt_reason = None
+        self.pacer.start(time.monotonic_ns(), 0)
+        self._publish_state()
+        self._publish_diagnostics()
+        response.success, response.message = True, 'reset to t = 0 and the initial state'
+        return response
+
+    def _on_pause(self, request, response):
+        if not request.data and self.paused:
+            self.pacer.start(time.monotonic_ns(), self.emulator.step_count)
+        self.paused = request.data
+        response.success = True
+        response.message = 'paused' if self.paused else 'running'
+        return response
+
+    def _on_step(self, request, response):
+        if not self.paused:
+            response.success, response.message = False, 'refused: ~/step works only while paused'
+            return response
+        if self.halt_reason:
+            response.success, response.message = False, f'refused: halted ({self.halt_reason})'
+            return response
+        steps = self.steps_per_publish - self.emulator.step_count % self.steps_per_publish
+        if self.emulator.advance(steps):
+            self._publish_state()
+        else:
+            self._halt(self.emulator.failure)
+        response.success = self.halt_reason is None
+        response.message = f't = {self.emulator.t:.6f} s'
+        return response
+
+    # -- diagnostics --------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        emulator = self.emulator
+        status = DiagnosticStatus(name='blade_sim: simulator', hardware_id=HARDWARE_ID)
+        if self.halt_reason:
+            status.level, status.message = DiagnosticStatus.ERROR, f'halted: {self.halt_reason}'
+        elif emulator.latched_at:
+            status.level = DiagnosticStatus.WARN
+            status.message = f'bead on the end stop at x = {emulator.latched_at:+g} m'
+        elif self.paused:
+            status.level, status.message = DiagnosticStatus.OK, 'paused'
+        else:
+            status.level, status.message = DiagnosticStatus.OK, 'running'
+        now = time.monotonic_ns()
+        values = {'sim_time': f'{emulator.t:.6f}', 'mode': emulator.mode,
+                  'command': f'{emulator.command:g}',
+                  'overruns': str(self.pacer.overruns),
+                  'catch_up_throttled': str(self.pacer.throttled),
+                  'lag_s': f'{max(0.0, self.pacer.lag(now, emulator.step_count)):.6f}',
+                  'real_time_factor': f'{self.pacer.real_time_factor:g}',
+                  't_end_stop': ('' if emulator.t_end_stop is None
+                                 else f'{emulator.t_end_stop:.6f}')}
+        values.update({name: str(count) for name, count in emulator.counters().items()})
+        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = stamp_of(emulator.step_count, self.integration_rate)
+        self.diagnostics_pub.publish(array)
+        self._last_level = status.level
+
+
+def main(args=None):
+    raise SystemExit(run_node(SimNode, args))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,413 @@
+"""Emulator (commands, end stops) and Pacer, without ROS.
+
+End-stop times and rebounds are checked against an independent reference:
+scipy's DOP853 (rtol 1e-13) on a right-hand side written here, with event
+location for the impact.
+"""
+import math
+import random
+
+import numpy as np
+import pytest
+from hypothesis import given, HealthCheck, settings, strategies as st
+from scipy.integrate import solve_ivp
+
+from blade_osc import load_scenario, RigParams
+from blade_osc.emulator import Emulator, Limits
+from blade_osc.pacing import Pacer
+from blade_osc.simulate import simulate
+
+DT = 1e-3
+
+
+def scenario(name, **changes):
+    return load_scenario(name, **changes).params
+
+
+def rhs_for(p):
+    m = p.mass
+
+    def omega(t):
+        w = p.omega0 - p.brake_torque / p.shaft_inertia * t
+        return max(w, 0.0) if p.brake_torque > 0.0 else w
+
+    def rhs(t, y):
+        _, x, v, z, w = y
+        om = omega(t)
+        return [om, v, (p.axial_force - p.damping * v - (p.k2 - m * om * om) * x) / m,
+                w, -p.k1 / m * z - p.gravity]
+    return rhs
+
+
+def reference_impact(p, t_end=10.0):
+    """(t_hit, state at the hit) from DOP853 with a terminal event on |x| = L."""
+    def leaves(t, y):
+        return abs(y[1]) - p.half_length
+    leaves.terminal, leaves.direction = True, 1.0
+    sol = solve_ivp(rhs_for(p), (0.0, t_end), [0.0, p.x0, p.v0, p.z0, p.zdot0],
+                    method='DOP853', rtol=1e-13, atol=1e-15, events=[leaves])
+    assert sol.t_events[0].size, 'the reference never reaches the end stop'
+    return float(sol.t_events[0][0]), sol.y_events[0][0]
+
+
+def run(em, steps):
+    """Advance step by step, returning (t, state) after each step."""
+    out = []
+    for _ in range(steps):
+        assert em.advance(1)
+        out.append((em.t, em.state))
+    return out
+
+
+# -- commands -------------------------------------------------------------------
+
+BAD_VALUES = [math.nan, math.inf, -math.inf, 1, 0, '1.0', None, True, 1 + 0j,
+              np.float32(1.0)]
+
+
+@pytest.mark.parametrize('kind', ['brake_torque', 'omega_cmd'])
+def test_refused_commands_are_counted_and_change_nothing(kind):
+    limits = dict(max_brake_torque=10.0, max_omega=100.0)
+    limit = limits['max_brake_torque' if kind == 'brake_torque' else 'max_omega']
+    bad = BAD_VALUES + [math.nextafter(limit, math.inf), -math.nextafter(limit, math.inf),
+                        1e308, -5 * limit]
+    p = scenario('transient_i')
+    a, b = Emulator(p, DT, Limits(**limits)), Emulator(p, DT, Limits(**limits))
+
+    def command(em, value):
+        return (em.command_brake_torque if kind == 'brake_torque' else em.command_omega)(value)
+
+    good = [0.5, -limit, limit, 2.0]  # exactly at the limit is allowed
+    for i, value in enumerate(bad):
+        reason = command(a, value)
+        assert isinstance(reason, str) and 'refused' in reason, value
+        if i % 4 == 0:  # interleave accepted commands, the same on both
+            g = good[(i // 4) % len(good)]
+            assert command(a, g) is None and command(b, g) is None
+        a.advance(7)
+        b.advance(7)
+        assert a.state == b.state and a.omega() == b.omega()
+        assert (a.mode, a.command) == (b.mode, b.command)
+    assert a.refused[kind] == len(bad)
+    assert a.counters()['commands_refused'] == len(bad)
+    assert a.accepted == b.accepted
+    assert a.counters()['commands_accepted'] == b.counters()['commands_accepted'] > 0
+    assert b.counters()['commands_refused'] == 0
+
+
+def test_numpy_float64_is_a_float():
+    em = Emulator(RigParams(), DT)
+    assert em.command_brake_torque(np.float64(1.0)) is None
+    assert em.command_omega(np.float64(2.0)) is None
+
+
+def test_brake_command_decelerates_and_stops_without_reversing():
+    p = RigParams(shaft_inertia=2.0, brake_torque=0.0, omega0=3.0)
+    em = Emulator(p, DT)
+    em.advance(100)
+    assert em.omega() == (3.0, 0.0)
+    assert em.command_brake_torque(1.0) is None  # omega' = -1/2 rad/s^2: stops 6 s later
+    t_cmd = em.t
+    omegas, omega_dots, times = [], [], []
+    for _ in range(7000):
+        em.advance(1)
+        w, wd = em.omega()
+        omegas.append(w)
+        omega_dots.append(wd)
+        times.append(em.t)
+    omegas, omega_dots, times = map(np.array, (omegas, omega_dots, times))
+    braking = times < t_cmd + 6.0 - 1e-9
+    assert np.max(np.abs(omegas[braking] - (3.0 - 0.5 * (times[braking] - t_cmd)))) <= 1e-12
+    assert np.all(omega_dots[braking] == -0.5)
+    assert np.all(omegas >= 0.0)
+    assert np.all(omegas[~braking] == 0.0) and np.all(omega_dots[~braking] == 0.0)
+    assert em.efforts()[0] == 0.0  # J_z omega' once held
+
+
+def test_negative_torque_drives():
+    em = Emulator(RigParams(shaft_inertia=2.0, brake_torque=0.0), DT)
+    assert em.command_brake_torque(-1.0) is None
+    em.advance(10_000)
+    omega, omega_dot = em.omega()
+    assert omega == pytest.approx(3.0 + 0.5 * 10.0, abs=1e-9)
+    assert omega_dot == 0.5
+    assert em.efforts()[0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize('setpoint', [7.0, -4.0, 3.0])
+def test_omega_command_ramps_and_holds(setpoint):
+    accel = 2.0
+    em = Emulator(RigParams(), DT, Limits(max_angular_accel=accel))
+    em.advance(10)
+    w0, _ = em.omega()
+    assert em.command_omega(setpoint) is None and em.mode == 'omega'
+    t_cmd, t_reach = em.t, em.t + abs(setpoint - w0) / accel
+    previous = w0
+    for _ in range(8000):
+        em.advance(1)
+        w, wd = em.omega()
+        assert abs(w - previous) <= accel * DT * (1 + 1e-9)
+        if em.t < t_reach - 1e-9:
+            assert w == pytest.approx(w0 + math.copysign(accel, setpoint - w0) * (em.t - t_cmd),
+                                      abs=1e-12)
+        else:
+            assert (w, wd) == (setpoint, 0.0)
+        previous = w
+    assert em.omega() == (setpoint, 0.0)
+
+
+def test_mode_switches_keep_omega_continuous():
+    rng = random.Random(7)
+    limits = Limits(max_brake_torque=5.0, max_omega=20.0, max_angular_accel=3.0)
+    p = RigParams()
+    em = Emulator(p, DT, limits)
+    bound = max(limits.max_angular_accel, limits.max_brake_torque / p.shaft_inertia) * DT
+    previous = em.omega()[0]
+    for i in range(300):
+        before = em.omega()
+        if i % 2:
+            assert em.command_omega(rng.uniform(-20.0, 20.0)) is None
+            assert em.mode == 'omega'
+        else:
+            assert em.command_brake_torque(rng.uniform(-5.0, 5.0)) is None
+            assert em.mode == 'torque'
+        assert em.omega()[0] == before[0]  # no jump at the switch
+        for _ in range(rng.randint(1, 40)):
+            em.advance(1)
+            w = em.omega()[0]
+            assert abs(w - previous) <= bound * (1 + 1e-9)
+            previous = w
+
+
+def test_set_max_angular_accel_replans_the_ramp():
+    em = Emulator(RigParams(), DT, Limits(max_angular_accel=1.0))
+    em.command_omega(10.0)
+    em.advance(1000)
+    w = em.omega()[0]
+    em.set_max_angular_accel(4.0)
+    assert em.omega()[0] == w
+    em.advance(500)
+    assert em.omega()[0] == pytest.approx(w + 2.0, abs=1e-9)
+
+
+# -- end stops ------------------------------------------------------------------
+
+@pytest.mark.parametrize('v0', [1.0, -1.0])
+@pytest.mark.parametrize('damping', [0.0, 0.5, 1.0, 2.0])
+def test_halt_latches_at_the_first_crossing(damping, v0):
+    p = scenario('transient_iv', damping=damping, v0=v0)
+    side = math.copysign(p.half_length, v0)
+    em = Emulator(p, DT, Limits(end_stop='halt'))
+    traj = simulate(p, 10.0, DT)
+    t_ref, _ = reference_impact(p)
+    rows = run(em, 3000)
+    assert abs(em.t_end_stop - traj.t_exit) <= 1e-9
+    assert abs(em.t_end_stop - t_ref) <= 1e-9
+    assert em.end_stop_hits == 1
+    for k, (t, (theta, x, xdot, z, zdot)) in enumerate(rows, start=1):
+        if t < em.t_end_stop:
+            # before the hit: the same steps as simulate()
+            assert x == pytest.approx(traj.x[k], abs=1e-12)
+            assert abs(x) < p.half_length
+        else:
+            assert (x, xdot) == (side, 0.0)
+    # the bead stays latched whatever the shaft does
+    em.command_brake_torque(10.0)
+    em.advance(2000)
+    assert em.state[1:3] == (side, 0.0)
+
+
+@pytest.mark.parametrize('restitution', [0.25, 0.5, 1.0])
+def test_bounce_rebounds_with_restitution(restitution):
+    # Transient I (restoring spring) thrown hard at +L: it hits, rebounds, and swings back.
+    p = scenario('transient_i', v0=3.0)
+    em = Emulator(p, DT, Limits(end_stop='bounce', restitution=restitution))
+    t_hit, y_hit = reference_impact(p)
+    assert y_hit[1] == pytest.approx(1.0) and y_hit[2] > 0.5
+    while em.end_stop_hits == 0:
+        em.advance(1)
+        assert abs(em.state[1]) <= p.half_length
+    assert abs(em.t_end_stop - t_hit) <= 1e-9
+    # reference after the impact: x = L, xdot = -e * impact speed, to the end of the step
+    y_after = np.array(y_hit, dtype=float)
+    y_after[1], y_after[2] = p.half_length, -restitution * y_hit[2]
+    sol = solve_ivp(rhs_for(p), (t_hit, em.t), y_after, method='DOP853', rtol=1e-13,
+                    atol=1e-15)
+    expected = sol.y[:, -1]
+    assert em.t - t_hit < DT
+    assert np.max(np.abs(np.array(em.state) - expected)) <= 1e-9
+    assert em.state[2] < 0.0 and em.latched_at == 0.0
+    # and on for 10 s: never beyond the stops
+    for _ in range(10_000):
+        em.advance(1)
+        assert abs(em.state[1]) <= p.half_length
+    assert em.failure is None
+
+
+def test_bounce_with_outward_push_never_passes_the_stop():
+    p = scenario('transient_iv')  # centrifugal term wins: the bead keeps coming back to +L
+    em = Emulator(p, DT, Limits(end_stop='bounce', restitution=0.8))
+    for _ in range(5000):
+        em.advance(1)
+        assert abs(em.state[1]) <= p.half_length
+    assert em.end_stop_hits > 3
+
+
+@pytest.mark.parametrize('end_stop', ['halt', 'bounce'])
+def test_coarse_steps_never_integrate_past_the_stop(end_stop):
+    # 50 m/s at dt = 0.05 s would carry the bead 2.5 m past the stop in one step.
+    p = RigParams(v0=50.0, k2=1.0, omega0=0.0, brake_torque=0.0)
+    em = Emulator(p, 0.05, Limits(end_stop=end_stop, restitution=1.0))
+    for _ in range(400):
+        assert em.advance(1)
+        assert abs(em.state[1]) <= p.half_length
+        assert all(map(math.isfinite, em.state))
+
+
+def test_bounce_rest_is_released_when_pulled_inward():
+    p = scenario('transient_iv')
+    em = Emulator(p, DT, Limits(end_stop='bounce', restitution=0.5))
+    em.advance(5000)  # bounces die out against +L while the shaft speeds up
+    assert em.state[1] == 1.0
+    em.command_omega(0.0)  # stop the shaft: only the spring (k2 = 8 N/m) acts, inward
+    em.advance(10_000)
+    assert em.state[1] < 0.9
+
+
+# -- random command streams -----------------------------------------------------
+
+values = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True),
+    st.floats(-12.0, 12.0),
+    st.floats(-120.0, 120.0),
+    st.sampled_from([0.0, -0.0, 5e-324, -5e-324, 1e308, -1e308, 10.0, -10.0, 100.0]),
+    st.integers(-5, 5),
+)
+commands = st.lists(st.tuples(st.sampled_from(['brake_torque', 'omega_cmd']), values,
+                              st.integers(0, 5)), min_size=200, max_size=200)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(stream=commands, end_stop=st.sampled_from(['halt', 'bounce']),
+       restitution=st.floats(0.0, 1.0), dt=st.sampled_from([1e-3, 5e-3, 2e-2]),
+       name=st.sampled_from(['transient_i', 'transient_iii', 'transient_iv', 'forced']))
+def test_random_command_streams(stream, end_stop, restitution, dt, name):
+    p = scenario(name)
+    em = Emulator(p, dt, Limits(end_stop=end_stop, restitution=restitution))
+    sent = {'brake_torque': 0, 'omega_cmd': 0}
+    for kind, value, steps in stream:
+        (em.command_brake_torque if kind == 'brake_torque' else em.command_omega)(value)
+        sent[kind] += 1
+        assert em.advance(steps), em.failure
+        state = em.state
+        assert all(map(math.isfinite, state)), state
+        assert abs(state[1]) <= p.half_length
+        assert all(map(math.isfinite, em.omega()))
+    for kind in sent:
+        assert em.accepted[kind] + em.refused[kind] == sent[kind]
+    c = em.counters()
+    assert c['commands_accepted'] + c['commands_refused'] == len(stream)
+
+
+# -- Pacer ----------------------------------------------------------------------
+
+MS = 1_000_000  # ns
+
+
+def test_pacer_follows_the_schedule():
+    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=10, max_catch_up=100)
+    t0 = 1_234_567_890_123
+    pacer.start(t0, 0)
+    count = 0
+    for k in range(1, 101):  # on-time wake-ups every 10 ms
+        due = pacer.steps_due(t0 + k * 10 * MS, count)
+        assert due == 10
+        count += due
+    assert count == pacer.target(t0 + 1000 * MS) == 1000
+    assert pacer.overruns == pacer.throttled == 0
+    # a wake-up in the middle of a step only counts the whole steps
+    assert pacer.steps_due(t0 + 1000 * MS + MS // 2, count) == 0
+    assert pacer.steps_due(t0 + 1001 * MS, count) == 1
+
+
+def test_pacer_real_time_factor_scales_the_schedule():
+    pacer = Pacer(1e-3, 2.5, steps_per_wakeup=25, max_catch_up=1000)
+    pacer.start(0, 500)
+    assert pacer.target(10 * MS) == 525
+    assert pacer.steps_due(100 * MS, 500) == 250 and pacer.overruns == 1
+
+
+def test_pacer_catches_up_after_a_late_wakeup():
+    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=10, max_catch_up=100)
+    pacer.start(0, 0)
+    count = pacer.steps_due(10 * MS, 0)
+    due = pacer.steps_due(65 * MS, count)  # 45 ms late
+    assert due == 55 and pacer.overruns == 1 and pacer.throttled == 0
+    count += due
+    assert count == pacer.target(65 * MS)
+    assert pacer.lag(65 * MS, count) == 0.0
+
+
+def test_pacer_catch_up_is_bounded_but_never_skips():
+    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=10, max_catch_up=100)
+    pacer.start(0, 0)
+    count = 0
+    now = 0
+    throttled_expected = 0
+    for k in range(200):
+        now += (10 if k != 20 else 500) * MS  # one 500 ms stall
+        backlog = pacer.target(now) - count
+        due = pacer.steps_due(now, count)
+        assert due == min(backlog, 100)
+        throttled_expected += backlog > 100
+        count += due
+        assert count <= pacer.target(now)
+    assert pacer.throttled == throttled_expected > 0
+    # the stall is paid back 90 steps per wake-up; by the end nothing was skipped
+    assert count == pacer.target(now)
+    assert pacer.lag(now, count) == 0.0
+
+
+def test_pacer_jittered_wakeups_sum_to_target():
+    rng = random.Random(3)
+    pacer = Pacer(2e-3, 1.0, steps_per_wakeup=5, max_catch_up=40)
+    pacer.start(17, 0)
+    now, count, overruns, throttled = 17, 0, 0, 0
+    for _ in range(2000):
+        now += rng.choice([10 * MS, 10 * MS, 9 * MS, 11 * MS + 3, 37 * MS, 120 * MS])
+        backlog = pacer.target(now) - count
+        overruns += backlog >= 10  # a whole extra period due
+        throttled += backlog > 40
+        count += pacer.steps_due(now, count)
+    for _ in range(100):  # a quiet tail to pay off any backlog
+        now += 10 * MS
+        backlog = pacer.target(now) - count
+        overruns += backlog >= 10  # a whole extra period due
+        throttled += backlog > 40
+        count += pacer.steps_due(now, count)
+    assert count == pacer.target(now) == (now - 17) // (2 * MS)
+    assert (pacer.overruns, pacer.throttled) == (overruns, throttled)
+    assert overruns > 0 and throttled > 0
+
+
+@pytest.mark.parametrize('factor', [0.5, 4.0, 1.0])
+def test_set_real_time_factor_reanchors_without_a_jump(factor):
+    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=10, max_catch_up=1000)
+    pacer.start(0, 0)
+    now = 123 * MS + 456_789  # between two steps
+    count = pacer.target(now)
+    assert count == 123
+    pacer.set_real_time_factor(now, count, factor)
+    assert pacer.target(now) == count  # no jump at the switch
+    assert pacer.steps_due(now, count) == 0
+    later = now + 200 * MS
+    assert pacer.target(later) == count + int(200 * factor)
+    # wake-ups every 10 ms after the switch get 10 * factor steps each
+    # (overruns: a whole extra steps_per_wakeup due; the node scales its timer with the factor)
+    expected_overruns = 0
+    for k in range(1, 21):
+        due = pacer.steps_due(now + k * 10 * MS, count)
+        assert due == int(10 * k * factor) - int(10 * (k - 1) * factor)
+        expected_overruns += due >= 20
+        count += due
+    assert pacer.overruns == expected_overruns

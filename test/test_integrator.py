@@ -1,0 +1,426 @@
+"""The physics core (RK4 integrator, simulate(), omega laws) against an
+independent reference: scipy's DOP853 at rtol = 1e-13 on a right-hand side
+written here from the equations of motion, not taken from blade_osc.
+
+    x'' + (damping/m) x' + (k2/m - omega^2) x = axial_force/m
+    z'' + (k1/m) z = -g,   theta' = omega
+    omega = omega0 - (M_f/J_z) t, held at 0 once reached when M_f > 0
+    R_y = m (2 omega x' + omega' x),   R_z = m g + m z''
+
+Tolerances are absolute and stated at each assertion.
+"""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from blade_osc import load_scenario, RigParams
+from blade_osc.integrator import RigIntegrator
+from blade_osc.omega_law import brake_law, OmegaRamp, time_of_angle, torque_law
+from blade_osc.simulate import simulate
+
+RTOL, ATOL = 1e-13, 1e-15
+DAMPINGS = (0.0, 0.5, 1.0, 2.0)
+TOL_STATE = 1e-9  # max abs error vs the reference at dt = 1e-3 (x, xdot, z, zdot, theta)
+
+
+# -- independent reference ------------------------------------------------------
+
+def omega_ref(p, t):
+    """The paper's law, written out: omega0 - (M_f/J_z) t, stopping at 0 when braking."""
+    w = p.omega0 - p.brake_torque / p.shaft_inertia * t
+    return max(w, 0.0) if p.brake_torque > 0.0 else w
+
+
+def omega_dot_ref(p, t):
+    if p.brake_torque > 0.0 and t >= p.omega0 * p.shaft_inertia / p.brake_torque:
+        return 0.0
+    return -p.brake_torque / p.shaft_inertia
+
+
+def theta_ref(p, t):
+    """Closed-form angle of the law."""
+    rate = -p.brake_torque / p.shaft_inertia
+    if p.brake_torque > 0.0:
+        t_stop = p.omega0 / -rate
+        if t > t_stop:
+            return p.omega0 * t_stop + 0.5 * rate * t_stop ** 2
+    return p.omega0 * t + 0.5 * rate * t * t
+
+
+class Reference:
+    """DOP853 solution on [0, t_end], split at the brake stop (where omega has a
+    kink) so that the error control never has to step across it. With
+    exit=True it stops at the first |x| = half_length (terminal event)."""
+
+    def __init__(self, p, t_end, exit=False):
+        m, L = p.mass, p.half_length
+
+        def rhs(t, y):
+            _, x, v, z, w = y
+            om = omega_ref(p, t)
+            return [om, v, (p.axial_force - p.damping * v - (p.k2 - m * om * om) * x) / m,
+                    w, -p.k1 / m * z - p.gravity]
+
+        def leaves(t, y):
+            return abs(y[1]) - L
+        leaves.terminal = True
+        leaves.direction = 1.0
+
+        breaks = [0.0]
+        if p.brake_torque > 0.0:
+            t_stop = p.omega0 * p.shaft_inertia / p.brake_torque
+            if 0.0 < t_stop < t_end:
+                breaks.append(t_stop)
+        breaks.append(t_end)
+        y = [0.0, p.x0, p.v0, p.z0, p.zdot0]
+        self.segments = []
+        self.t_exit = None
+        self.y_exit = None
+        for t0, t1 in zip(breaks[:-1], breaks[1:]):
+            sol = solve_ivp(rhs, (t0, t1), y, method='DOP853', rtol=RTOL, atol=ATOL,
+                            dense_output=True, events=[leaves] if exit else None)
+            assert sol.success, sol.message
+            self.segments.append((t0, sol.t[-1], sol.sol))
+            if exit and sol.t_events[0].size:
+                self.t_exit = float(sol.t_events[0][0])
+                self.y_exit = sol.y_events[0][0]
+                break
+            y = sol.y[:, -1]
+        self.t_end = self.segments[-1][1]
+
+    def __call__(self, t):
+        t = np.asarray(t, dtype=float)
+        out = np.empty((5, t.size))
+        for i, (t0, t1, sol) in enumerate(self.segments):
+            sel = (t >= t0) if i else np.ones(t.size, bool)
+            if i + 1 < len(self.segments):
+                sel &= t < t1
+            if sel.any():
+                out[:, sel] = sol(t[sel])
+        return out
+
+
+def params(name, **changes):
+    return load_scenario(name, **changes).params
+
+
+def max_errors(traj, ref):
+    y = ref(traj.t)
+    return {name: float(np.max(np.abs(getattr(traj, name) - y[i])))
+            for i, name in enumerate(('theta', 'x', 'xdot', 'z', 'zdot'))}
+
+
+# -- simulate() vs the reference ------------------------------------------------
+
+def test_scenarios_are_the_ones_these_tests_assume():
+    # (k2, brake_torque, damping, axial_force, x0, v0); the rest is the paper's sample data
+    expected = {'transient_i': (10.0, 0.3, 1.0, 0.0, 0.0, 1.0),
+                'transient_ii': (8.0, 0.3, 1.0, 0.0, 0.0, 1.0),
+                'transient_iii': (30.0, -0.3, 1.0, 0.0, 0.0, 1.0),
+                'transient_iv': (8.0, -0.3, 1.0, 0.0, 0.0, 1.0),
+                'transient_v': (10.0, 0.0, 1.0, 0.0, 0.0, 1.0),
+                'forced': (10.0, 0.3, 1.0, 1.0, 0.0, 1.0)}
+    for name, values in expected.items():
+        p = params(name)
+        assert (p.k2, p.brake_torque, p.damping, p.axial_force, p.x0, p.v0) == values, name
+        assert p.replace(k2=10.0, brake_torque=0.3, axial_force=0.0) == RigParams()
+
+
+@pytest.mark.parametrize('damping', DAMPINGS)
+@pytest.mark.parametrize('name', ['transient_i', 'transient_ii', 'transient_iii',
+                                  'transient_v', 'forced'])
+def test_simulate_matches_dop853(name, damping):
+    p = params(name, damping=damping)
+    traj = simulate(p, 10.0, 1e-3)
+    ref = Reference(p, 10.0, exit=True)
+    # Same exit decision; where both leave the rod, the same exit time (1e-6 s).
+    if ref.t_exit is None:
+        assert traj.t_exit is None
+        assert traj.t[-1] == pytest.approx(10.0, abs=1e-12)
+    else:
+        assert traj.t_exit is not None
+        assert abs(traj.t_exit - ref.t_exit) <= 1e-6
+    errors = max_errors(traj, ref)
+    for key, error in errors.items():
+        assert error <= TOL_STATE, (key, errors)
+
+
+def test_transient_v_undamped_is_sin_t():
+    """q = 0, A = 0, k2/m - omega0^2 = 1, x0 = 0, v0 = 1: x = sin t exactly (ERRATA #23).
+    It touches |x| = L at pi/2 without crossing it: no exit."""
+    p = params('transient_v', damping=0.0)
+    traj = simulate(p, 10.0, 1e-3)
+    assert traj.t_exit is None
+    assert np.max(np.abs(traj.x - np.sin(traj.t))) <= 1e-9
+    assert np.max(np.abs(traj.xdot - np.cos(traj.t))) <= 1e-9
+
+
+def convergence_errors(dts):
+    p = params('transient_i')
+    ref = Reference(p, 10.0)
+    return [max_errors(simulate(p, 10.0, dt), ref)['x'] for dt in dts]
+
+
+def test_observed_order_is_four():
+    dts = [0.04, 0.02, 0.01, 0.005]
+    errors = convergence_errors(dts)
+    # The finest error must stay well above the reference's own accuracy.
+    assert min(errors) > 1e-11, errors
+    order = np.polyfit(np.log(dts), np.log(errors), 1)[0]
+    assert 3.7 <= order <= 4.3, (order, errors)
+    # and each halving on its own
+    local = [math.log2(a / b) for a, b in zip(errors, errors[1:])]
+    assert all(3.5 <= o <= 4.5 for o in local), local
+
+
+# -- exit from the rod ----------------------------------------------------------
+
+@pytest.mark.parametrize('v0', [1.0, -1.0])
+@pytest.mark.parametrize('damping', DAMPINGS)
+def test_exit_time_matches_event_location(damping, v0):
+    p = params('transient_iv', damping=damping, v0=v0)
+    ref = Reference(p, 10.0, exit=True)
+    assert ref.t_exit is not None
+    side = math.copysign(p.half_length, v0)
+    assert ref.y_exit[1] == pytest.approx(side, abs=1e-12)
+    for dt in (1e-3, 1e-2):
+        traj = simulate(p, 10.0, dt)
+        assert traj.t_exit is not None
+        assert abs(traj.t_exit - ref.t_exit) <= 1e-6, (dt, traj.t_exit, ref.t_exit)
+        # The trajectory ends at the exit, on the correct end of the rod.
+        assert traj.t[-1] == traj.t_exit
+        assert abs(traj.x[-1] - side) <= 1e-9
+        assert np.all(np.abs(traj.x[:-1]) < p.half_length)
+        # the sample before the exit is the last full step
+        assert traj.t[-2] < traj.t_exit <= traj.t[-2] + dt
+        # the exit row agrees with the reference state at the reference exit time
+        assert np.max(np.abs(np.array([traj.theta[-1], traj.x[-1], traj.xdot[-1], traj.z[-1],
+                                       traj.zdot[-1]]) - ref.y_exit)) <= 1e-6
+
+
+def test_no_exit_for_transient_i():
+    traj = simulate(params('transient_i'), 10.0, 1e-3)
+    assert traj.t_exit is None
+    assert traj.t.size == 10001
+    assert np.max(np.abs(traj.x)) < 1.0
+
+
+# -- reactions ------------------------------------------------------------------
+
+@pytest.mark.parametrize('name,t_end', [('transient_i', 15.0), ('transient_iii', 10.0),
+                                        ('transient_iv', 10.0), ('forced', 10.0)])
+def test_reactions_match_reference(name, t_end):
+    p = params(name, z0=0.05, zdot0=-0.3)
+    traj = simulate(p, t_end, 1e-3)
+    ref = Reference(p, t_end, exit=True)
+    theta, x, xdot, z, zdot = ref(traj.t)
+    omega = np.array([omega_ref(p, t) for t in traj.t])
+    omega_dot = np.array([omega_dot_ref(p, t) for t in traj.t])
+    zddot = -p.k1 / p.mass * z - p.gravity
+    R_y = p.mass * (2.0 * omega * xdot + omega_dot * x)
+    R_z = p.mass * p.gravity + p.mass * zddot
+    # omega_dot is discontinuous at the stop: compare away from it
+    keep = np.abs(traj.t - 10.0) > 1e-9 if name == 'transient_i' else slice(None)
+    assert np.max(np.abs(traj.omega - omega)) <= 1e-12
+    assert np.max(np.abs(traj.omega_dot[keep] - omega_dot[keep])) <= 1e-12
+    assert np.max(np.abs(traj.R_y[keep] - R_y[keep])) <= 1e-8
+    assert np.max(np.abs(traj.R_z - R_z)) <= 1e-8
+
+
+def test_vertical_reaction_starts_at_zero():
+    """ERRATA #5: with z0 = zdot0 = 0 the bead starts in free fall, R_z(0) = 0
+    (not the printed m g), and R_z = m g (1 - cos(w t)) in [0, 2 m g]."""
+    p = params('transient_i')
+    traj = simulate(p, 10.0, 1e-3)
+    assert abs(traj.R_z[0]) <= 1e-12
+    wbar = math.sqrt(p.k1 / p.mass)
+    assert np.max(np.abs(traj.R_z - p.mass * p.gravity * (1 - np.cos(wbar * traj.t)))) <= 1e-8
+
+
+# -- omega laws -----------------------------------------------------------------
+
+def test_brake_law_stops_at_zero_and_stays():
+    p = params('transient_i')  # q = 0.1 1/s: omega reaches 0 at t = 10 s
+    traj = simulate(p, 15.0, 1e-3)
+    before, after = traj.t < 10.0 - 1e-9, traj.t > 10.0 + 1e-9
+    assert np.all(traj.omega >= 0.0)
+    assert np.max(np.abs(traj.omega[before] - (3.0 - 0.3 * traj.t[before]))) <= 1e-12
+    assert np.all(traj.omega_dot[before] == -0.3)
+    assert np.all(traj.omega[after] == 0.0)
+    assert np.all(traj.omega_dot[after] == 0.0)
+    # the shaft holds: theta stays at omega0^2 J_z / (2 M_f) = 15 rad
+    assert np.max(np.abs(traj.theta[after] - 15.0)) <= 1e-9
+    # and the bead keeps following the reference across the stop
+    errors = max_errors(traj, Reference(p, 15.0))
+    assert max(errors.values()) <= TOL_STATE, errors
+
+
+def test_brake_from_negative_speed_stops_at_zero():
+    law = torque_law(-2.0, 1.0, 0.5)  # brakes at 2 rad/s^2 towards 0 from below
+    assert law.at(0.5) == (-1.0, 2.0)
+    assert law.t_stop == pytest.approx(1.0)
+    for t in (1.0, 1.5, 100.0):
+        assert law.at(t) == (0.0, 0.0)
+
+
+def test_braking_a_stopped_shaft_holds_it():
+    law = torque_law(0.0, 1.0, 1.0, t_start=3.0)
+    assert law.at(3.0) == (0.0, 0.0) and law.at(50.0) == (0.0, 0.0)
+
+
+def test_driving_torque_has_no_stop():
+    p = params('transient_iii')  # brake_torque = -0.3: drives
+    law = brake_law(p)
+    assert law.t_stop == math.inf
+    for t in (0.0, 10.0, 1e3, 1e6):
+        omega, omega_dot = law.at(t)
+        assert omega == pytest.approx(3.0 + 0.3 * t, rel=1e-14)
+        assert omega_dot == 0.3
+    # from rest a drive turns the shaft towards +z; from a negative speed it speeds it up
+    assert torque_law(0.0, -1.0, 2.0).at(4.0) == (2.0, 0.5)
+    assert torque_law(-1.0, -1.0, 1.0).at(2.0) == (-3.0, -1.0)
+    traj = simulate(p, 10.0, 1e-3)
+    assert np.all(np.diff(traj.omega) > 0.0)
+
+
+@pytest.mark.parametrize('name,t_end', [('transient_i', 15.0), ('transient_iii', 10.0),
+                                        ('transient_v', 10.0), ('forced', 10.0)])
+def test_theta_matches_analytic_angle(name, t_end):
+    p = params(name)
+    traj = simulate(p, t_end, 1e-3)
+    law = brake_law(p)
+    expected = np.array([theta_ref(p, t) for t in traj.t])
+    assert np.max(np.abs(traj.theta - expected)) <= 1e-9
+    assert np.max(np.abs(np.array([law.angle(t) for t in traj.t]) - expected)) <= 1e-12
+
+
+@pytest.mark.parametrize('changes', [
+    {},  # transient I: brakes, q = 0.1
+    {'brake_torque': -0.3},  # q < 0 (ERRATA #14)
+    {'brake_torque': 0.0},  # q = 0: t = theta/omega0
+    {'brake_torque': 1e-12},  # tiny q: the root must not cancel
+    {'omega0': 0.0, 'brake_torque': -2.0},  # driven from rest
+])
+def test_time_of_angle_inverts_angle(changes):
+    p = RigParams(**changes)
+    law = brake_law(p)
+    t_max = min(law.t_stop, 50.0)
+    for t in np.linspace(0.0, t_max, 101)[1:]:
+        t_back = time_of_angle(p, theta_ref(p, t))
+        assert t_back == pytest.approx(t, rel=1e-12, abs=1e-12)
+
+
+def test_time_of_angle_refuses_unreachable_angles():
+    p = RigParams()  # stops after 15 rad
+    with pytest.raises(ValueError, match='stops'):
+        time_of_angle(p, 15.0 + 1e-6)
+    with pytest.raises(ValueError):
+        time_of_angle(RigParams(omega0=0.0, brake_torque=0.0), 1.0)
+
+
+def test_time_of_angle_at_the_stop_angle():
+    """The stop angle itself is reachable; for these parameters the rounding in
+    omega0^2 + 2 rate theta makes it slightly negative (math domain error)."""
+    p = RigParams(omega0=13.354740100499315, brake_torque=74.97719980989785,
+                  shaft_inertia=5.158720612679161)
+    law = brake_law(p)
+    assert time_of_angle(p, law.angle(law.t_stop)) == pytest.approx(law.t_stop, rel=1e-6)
+
+
+# -- RigIntegrator --------------------------------------------------------------
+
+def test_divergence_fails_without_committing():
+    # omega0 = 1e4 rad/s with no spring: x grows like exp(1e4 t) and overflows
+    p = RigParams(omega0=1e4, k2=0.0, brake_torque=0.0, damping=0.0)
+    integ = RigIntegrator(p, 1e-3)
+    last = list(integ.state)
+    for _ in range(10_000):
+        if integ.step():
+            break
+        last = list(integ.state)
+    assert integ.status == 'failed'
+    assert isinstance(integ.message, str) and 'diverged' in integ.message
+    assert all(map(math.isfinite, integ.state))
+    assert integ.state == last
+    assert 0 < integ.step_count < 10_000
+    assert integ.t == integ.step_count * 1e-3
+    with pytest.raises(RuntimeError):
+        integ.step()
+
+
+@pytest.mark.parametrize('value', [math.nan, math.inf])
+@pytest.mark.parametrize('field', ['damping_rate', 'k2_rate', 'k1_rate', 'axial_accel',
+                                   'gravity'])
+def test_non_finite_coefficient_fails_the_step(field, value):
+    integ = RigIntegrator(RigParams(), 1e-3)
+    for _ in range(5):
+        assert integ.step() is None
+    before = list(integ.state)
+    integ.coefficients = dataclasses.replace(integ.coefficients, **{field: value})
+    message = integ.step()
+    assert message and integ.message == message
+    assert integ.status == 'failed'
+    assert integ.state == before
+    assert integ.step_count == 5
+
+
+def test_time_is_step_count_times_dt():
+    dt = 1e-3
+    integ = RigIntegrator(RigParams(), dt)
+    accumulated = 0.0
+    for k in range(1, 10 ** 6 + 1):
+        integ.step()
+        accumulated += dt
+    assert integ.step_count == 10 ** 6
+    assert integ.t == 1000.0
+    # what a "t += dt" clock would have read instead
+    assert abs(accumulated - 1000.0) > 1e-10
+
+
+def test_time_starts_at_the_law_start():
+    law = OmegaRamp(t_start=0.25, omega_start=3.0, rate=0.0)
+    integ = RigIntegrator(RigParams(), 0.1, omega_law=law)
+    for k in range(1, 1001):
+        integ.step()
+        assert integ.t == 0.25 + k * 0.1
+
+
+def test_t_bound_finishes():
+    integ = RigIntegrator(RigParams(), 0.1, t_bound=1.0)
+    for _ in range(10):
+        integ.step()
+    assert integ.status == 'finished'
+    with pytest.raises(RuntimeError):
+        integ.step()
+
+
+@pytest.mark.parametrize('dt', [0.0, -1e-3, math.nan, math.inf])
+def test_bad_dt_refused(dt):
+    with pytest.raises(ValueError):
+        RigIntegrator(RigParams(), dt)
+
+
+def test_set_params_applies_from_next_step():
+    p1, p2 = RigParams(), RigParams(k2=20.0, damping=0.2, k1=3.0, axial_force=0.5)
+    a = RigIntegrator(p1, 1e-3)
+    for _ in range(100):
+        a.step()
+    at_switch = list(a.state)
+    a.set_params(p2)
+    assert a.state == at_switch and a.step_count == 100  # nothing changes until a step
+    # b: an integrator that had p2 all along, started from a's state at the switch
+    b = RigIntegrator(p2, 1e-3, omega_law=a.omega_law)
+    b.state[:] = at_switch
+    b.step_count = 100
+    c = RigIntegrator(p1, 1e-3)  # never switched
+    for _ in range(100):
+        c.step()
+    for _ in range(50):
+        a.step()
+        b.step()
+        c.step()
+        assert a.state == b.state
+    assert abs(a.state[1] - c.state[1]) > 1e-6 and abs(a.state[3] - c.state[3]) > 1e-6
