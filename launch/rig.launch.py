@@ -1,0 +1,50 @@
+"""The rig on a full ROS 2 install: `ros2 launch blade_osc rig.launch.py`.
+
+Starts the simulator and the safety monitor on config/rig.yaml. Arguments:
+  scenario:=transient_iv   also load config/scenarios/<scenario>.yaml
+  use_loopback:=false      leave DDS to the environment instead of the
+                           package's loopback-only profile
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+PACKAGE = 'blade_osc'
+NODES = (('sim', 'blade_sim'), ('monitor', 'blade_monitor'))
+
+
+def node_actions(share: str, scenario: str = '', use_loopback: bool = True):
+    """The two Node actions; split out so a test can check them without launch_ros."""
+    parameters = [os.path.join(share, 'config', 'rig.yaml')]
+    if scenario:
+        parameters.append(os.path.join(share, 'config', 'scenarios', f'{scenario}.yaml'))
+    environment = {}
+    if use_loopback:
+        profile = os.path.join(os.path.dirname(__import__('blade_osc.dds').dds.__file__),
+                               'fastdds-loopback.xml')
+        environment = {'FASTRTPS_DEFAULT_PROFILES_FILE': profile,
+                       'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
+    return [dict(package=PACKAGE, executable=executable, name=name, parameters=parameters,
+                 additional_env=environment, output='screen')
+            for executable, name in NODES]
+
+
+def _launch_nodes(context):
+    share = get_package_share_directory(PACKAGE)
+    scenario = LaunchConfiguration('scenario').perform(context)
+    use_loopback = LaunchConfiguration('use_loopback').perform(context).lower() == 'true'
+    return [Node(**action) for action in node_actions(share, scenario, use_loopback)]
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument('scenario', default_value='',
+                              description='config/scenarios/<scenario>.yaml on top of rig.yaml'),
+        DeclareLaunchArgument('use_loopback', default_value='true',
+                              description='keep DDS on the loopback-only profile'),
+        OpaqueFunction(function=_launch_nodes),
+    ])

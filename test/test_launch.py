@@ -1,0 +1,68 @@
+"""launch/rig.launch.py: the two nodes it describes, with and without launch_ros."""
+import importlib.util
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from blade_osc.scenarios import config_dir
+
+LAUNCH_FILE = Path(__file__).resolve().parents[1] / 'launch' / 'rig.launch.py'
+SETUP_PY = Path(__file__).resolve().parents[1] / 'setup.py'
+
+
+def load_launch_module(monkeypatch):
+    """Import the launch file; where launch/launch_ros are absent (pip-only
+    set-up), stand-ins let the module import so its node list can be checked."""
+    try:
+        import launch  # noqa: F401
+        import launch_ros  # noqa: F401
+    except ImportError:
+        for name in ('launch', 'launch.actions', 'launch.substitutions', 'launch_ros',
+                     'launch_ros.actions'):
+            stub = types.ModuleType(name)
+            for attribute in ('LaunchDescription', 'DeclareLaunchArgument', 'OpaqueFunction',
+                              'LaunchConfiguration', 'Node'):
+                setattr(stub, attribute, object)
+            monkeypatch.setitem(sys.modules, name, stub)
+    spec = importlib.util.spec_from_file_location('rig_launch', LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_launch_file_describes_sim_and_monitor(monkeypatch):
+    module = load_launch_module(monkeypatch)
+    share = str(config_dir().parent)
+    actions = module.node_actions(share, scenario='transient_iv')
+    assert [(a['executable'], a['name']) for a in actions] == [('sim', 'blade_sim'),
+                                                                ('monitor', 'blade_monitor')]
+    setup = SETUP_PY.read_text()
+    for action in actions:
+        assert action['package'] == 'blade_osc'
+        assert f"'{action['executable']} = blade_osc." in setup  # an installed executable
+        rig_yaml, scenario_yaml = action['parameters']
+        assert Path(rig_yaml) == config_dir() / 'rig.yaml' and Path(rig_yaml).is_file()
+        assert Path(scenario_yaml) == config_dir() / 'scenarios' / 'transient_iv.yaml'
+        assert Path(scenario_yaml).is_file()
+        profile = Path(action['additional_env']['FASTRTPS_DEFAULT_PROFILES_FILE'])
+        assert profile.is_file() and '127.0.0.1' in profile.read_text()
+        assert action['additional_env']['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
+    assert all(a['additional_env'] == {} for a in module.node_actions(share, use_loopback=False))
+    assert all(len(a['parameters']) == 1 for a in module.node_actions(share))
+
+
+def test_launch_description_with_launch_ros():
+    try:
+        import launch  # noqa: F401
+        import launch_ros  # noqa: F401
+    except ImportError as error:
+        pytest.skip(f'launch_ros is not installed (pip-only ROS 2 set-up: {error}); '
+                    'the node list is checked by test_launch_file_describes_sim_and_monitor')
+    spec = importlib.util.spec_from_file_location('rig_launch_real', LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    description = module.generate_launch_description()
+    names = [getattr(entity, 'name', None) for entity in description.entities]
+    assert 'scenario' in names and 'use_loopback' in names
