@@ -37,12 +37,13 @@ def parse_args(argv):
 
 
 def node_command(module: str, args) -> list[str]:
-    command = [sys.executable, '-m', module, '--ros-args',
-               '--params-file', str(config_dir() / 'rig.yaml')]
+    # Both nodes read config/rig.yaml for their defaults; a scenario file overrides.
+    command = [sys.executable, '-m', module, '--ros-args']
     if args.scenario:
         command += ['--params-file', str(config_dir() / 'scenarios' / f'{args.scenario}.yaml')]
     if module.endswith('sim_node'):
-        command += ['-p', f'duration:={args.duration}',
+        # Paused until every subscriber is connected, so the summary sees t = 0.
+        command += ['-p', 'start_paused:=true', '-p', f'duration:={args.duration}',
                     '-p', f'real_time_factor:={args.real_time_factor}']
     return command
 
@@ -99,19 +100,49 @@ class Watcher:
                 f'omega = {self.omega:6.3f} rad/s   monitor: {self.monitor_level()}')
 
 
+def start_when_connected(node, executor, subscribers, children, SetBool,
+                         timeout: float = 30.0) -> bool:
+    """Wait until the sim publishes and the monitor and this node subscribe
+    to joint_states, then unpause the sim."""
+    client = node.create_client(SetBool, '/blade_sim/pause')
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+        if any(child.poll() is not None for child in children):
+            print('rig: a node failed to start; see its messages above', file=sys.stderr)
+            return False
+        if (node.count_publishers('/joint_states') >= 1
+                and node.count_subscribers('/joint_states') >= subscribers
+                and client.service_is_ready()):
+            future = client.call_async(SetBool.Request(data=False))
+            executor.spin_until_future_complete(future, timeout_sec=5.0)
+            return future.done() and future.result().success
+    print(f'rig: the nodes did not connect within {timeout:.0f} s', file=sys.stderr)
+    return False
+
+
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     use_loopback_profile()
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    modules = ['blade_osc.sim_node'] + ([] if args.no_monitor else ['blade_osc.monitor_node'])
-    children = [subprocess.Popen(node_command(module, args)) for module in modules]
-    rclpy.init(args=['--ros-args', '-r', '__node:=blade_rig_console'])
+    from std_srvs.srv import SetBool
+
+    rclpy.init(args=['--ros-args'])
     node = rclpy.create_node('blade_rig_console')
     watcher = Watcher(node)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    modules = ['blade_osc.sim_node'] + ([] if args.no_monitor else ['blade_osc.monitor_node'])
+    children = [subprocess.Popen(node_command(module, args)) for module in modules]
+    if not start_when_connected(node, executor, len(modules), children, SetBool):
+        for child in children:
+            child.kill()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 1
     interactive = sys.stdout.isatty()
     stopped = []
     signal.signal(signal.SIGINT, lambda *_: stopped.append(True))
@@ -139,6 +170,7 @@ def main(argv=None) -> int:
                 child.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 child.kill()
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     print()

@@ -57,6 +57,8 @@ SIM_PARAMETERS = {
     'publish_rate': (100, 'state publications per second of sim time, Hz; must divide '
                      'integration_rate', (1, 100000), True),
     'real_time_factor': (1.0, 'sim seconds per wall-clock second', (0.01, 1000.0), False),
+    'start_paused': (False, 'start paused (call ~/pause with false to run), so that '
+                     'subscribers can connect before t = 0', None, True),
     'publish_clock': (True, 'publish /clock with the sim time', None, True),
     'max_catch_up': (0.1, 'most sim time integrated in one wake-up after a late one, s',
                      (0.001, 10.0), False),
@@ -124,7 +126,7 @@ class SimNode(Node):
         self.emulator = Emulator(params, dt, limits)
         self.pacer = Pacer(dt, get('real_time_factor'), self.steps_per_publish,
                            max(1, round(get('max_catch_up') * rate)))
-        self.paused = False
+        self.paused = get('start_paused')
         self.halt_reason = None
         self._last_level = None
         self._refusals_since_log = 0
@@ -158,7 +160,9 @@ class SimNode(Node):
             1.0, self._publish_diagnostics,
             clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
         self.pacer.start(time.monotonic_ns(), 0)
-        self._publish_state()
+        self._published_step = None
+        if not self.paused:
+            self._publish_state()
         self.get_logger().info(
             f'rig running: {rate} Hz integration, {publish_rate} Hz publishing, '
             f'real_time_factor {self.pacer.real_time_factor}')
@@ -173,8 +177,10 @@ class SimNode(Node):
         specs.update({name: (defaults.get(name, value), description, bounds, read_only)
                       for name, (value, description, bounds, read_only)
                       in SIM_PARAMETERS.items()})
+        # rclpy offers no public accessor for the overrides it parsed.
         overrides = set(getattr(self, '_parameter_overrides', {}))
-        unknown = sorted(overrides - set(specs) - BUILTIN_PARAMETERS)
+        # Keys of the other nodes in config/rig.yaml are theirs, not typos.
+        unknown = sorted(overrides - set(specs) - set(defaults) - BUILTIN_PARAMETERS)
         if unknown:
             raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}; known: '
                               f'{", ".join(sorted(specs))}')
@@ -283,6 +289,7 @@ class SimNode(Node):
             self._halt(f'non-finite state at t = {emulator.t:.6f} s: {values}')
             return
         stamp = stamp_of(emulator.step_count, self.integration_rate)
+        self._published_step = emulator.step_count
         if self.clock_pub is not None:
             self.clock_msg.clock = stamp
             self.clock_pub.publish(self.clock_msg)
@@ -316,6 +323,8 @@ class SimNode(Node):
     def _on_pause(self, request, response):
         if not request.data and self.paused:
             self.pacer.start(time.monotonic_ns(), self.emulator.step_count)
+            if self._published_step != self.emulator.step_count:
+                self._publish_state()  # the t = 0 sample of a paused start
         self.paused = request.data
         response.success = True
         response.message = 'paused' if self.paused else 'running'

@@ -1,8 +1,12 @@
 # The rig's default configuration: the paper's sample data for transient I
 # (m = 1 kg, k1 = k2 = 10 N/m, A = 1 1/s, L = 1 m, H = 3 m, omega0 = 3 rad/s,
 # J_z = 1 kg m^2, M_f = 0.3 N m so q = 0.1 1/s) with x0 = 0 m, v0 = 1 m/s.
-# The simulator reads its declared defaults from this file; pass it (or a copy)
-# with --params-file to run both nodes on the same rig. SI units throughout.
+# Both nodes read their declared defaults from this file, so it is the one
+# place defaults are set; pass a copy with --params-file to change them. One
+# "/**" section: each node takes its own keys and the shared rig ones, and a
+# key no node of the package knows is refused as a typo. (A node-specific
+# section would also work, but rcl lets it beat a later -p on the command line.)
+# SI units throughout.
 /**:
   ros__parameters:
     # Rig (blade_osc.RigParams): read by the simulator and by the monitor's forecast.
@@ -24,19 +28,18 @@
     # Commands: the simulator refuses larger ones; the monitor's interlock brakes with max_brake_torque.
     max_brake_torque: 10.0
     max_angular_accel: 1.0
-blade_sim:
-  ros__parameters:
+    # Simulator (blade_sim)
     integration_rate: 1000
     publish_rate: 100
     real_time_factor: 1.0
     publish_clock: true
+    start_paused: false
     max_catch_up: 0.1
     max_omega: 100.0
     end_stop: halt
     restitution: 0.5
     duration: 0.0
-blade_monitor:
-  ros__parameters:
+    # Monitor (blade_monitor)
     warn_fraction: 0.9
     ry_limit: 10.0
     stale_timeout: 0.5

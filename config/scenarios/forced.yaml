@@ -10,6 +10,4 @@
     axial_force: 1.0
     x0: 0.0
     v0: 1.0
-blade_sim:
-  ros__parameters:
-    duration: 10.0  # s of sim time, then the simulator pauses
+    duration: 10.0  # s: the paper's span; the simulator pauses there

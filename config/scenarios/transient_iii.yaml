@@ -7,6 +7,4 @@
     k2: 30.0
     brake_torque: -0.3
     damping: 1.0
-blade_sim:
-  ros__parameters:
-    duration: 10.0  # s of sim time, then the simulator pauses
+    duration: 10.0  # s: the paper's span; the simulator pauses there
