@@ -20,6 +20,57 @@ from .omega_law import OmegaRamp, brake_law
 from .params import RigParams
 
 
+# The stages, written out per subsystem: x and z are decoupled and omega does
+# not depend on the state. Each function is plain arithmetic, so it runs on
+# floats (one step of the real-time loop) and on numpy arrays (all steps of a
+# batch run at once, see simulate.py) alike.
+
+def rk4_bead(x, v, w1, w2, w3, h, c: Coefficients):
+    """RK4 step of x'' = f - A x' - (k2/m - omega^2) x; w1, w2, w3 are omega at
+    the start, middle and end of the step."""
+    damping, k2, axial = c.damping_rate, c.k2_rate, c.axial_accel
+    half = 0.5 * h
+    stiffness_mid = k2 - w2 * w2
+    a1 = axial - damping * v - (k2 - w1 * w1) * x
+    x2 = x + half * v
+    v2 = v + half * a1
+    a2 = axial - damping * v2 - stiffness_mid * x2
+    x3 = x + half * v2
+    v3 = v + half * a2
+    a3 = axial - damping * v3 - stiffness_mid * x3
+    x4 = x + h * v3
+    v4 = v + h * a3
+    a4 = axial - damping * v4 - (k2 - w3 * w3) * x4
+    sixth = h / 6.0
+    return (x + sixth * (v + 2.0 * (v2 + v3) + v4),
+            v + sixth * (a1 + 2.0 * (a2 + a3) + a4))
+
+
+def rk4_hub(z, w, h, c: Coefficients):
+    """RK4 step of z'' = -(k1/m) z - g."""
+    k1, g = c.k1_rate, c.gravity
+    half = 0.5 * h
+    b1 = -k1 * z - g
+    z2 = z + half * w
+    w2 = w + half * b1
+    b2 = -k1 * z2 - g
+    z3 = z + half * w2
+    w3 = w + half * b2
+    b3 = -k1 * z3 - g
+    z4 = z + h * w3
+    w4 = w + h * b3
+    b4 = -k1 * z4 - g
+    sixth = h / 6.0
+    return (z + sixth * (w + 2.0 * (w2 + w3) + w4),
+            w + sixth * (b1 + 2.0 * (b2 + b3) + b4))
+
+
+def rk4_angle(theta, w1, w2, w3, h):
+    """RK4 (Simpson's rule) for theta' = omega: exact for a piecewise-linear omega
+    without a kink inside the step."""
+    return theta + (h / 6.0) * (w1 + 4.0 * w2 + w3)
+
+
 class RigIntegrator:
     order = 4
 
@@ -54,42 +105,14 @@ class RigIntegrator:
     def advance(self, t: float, state, h: float) -> tuple[float, ...]:
         """One RK4 step of size h from (t, state); commits nothing."""
         c = self.coefficients
-        law = self.omega_law
-        damping, k2, axial, k1, g = (c.damping_rate, c.k2_rate, c.axial_accel,
-                                     c.k1_rate, c.gravity)
-        _, x, v, z, w = state
-        half = 0.5 * h
-        w1, _ = law.at(t)
-        w2, _ = law.at(t + half)
-        w3, _ = law.at(t + h)
-        # x and z are decoupled, and omega does not depend on the state, so the
-        # four stages are written out per component.
-        a1 = axial - damping * v - (k2 - w1 * w1) * x
-        x2 = x + half * v
-        v2 = v + half * a1
-        a2 = axial - damping * v2 - (k2 - w2 * w2) * x2
-        x3 = x + half * v2
-        v3 = v + half * a2
-        a3 = axial - damping * v3 - (k2 - w2 * w2) * x3
-        x4 = x + h * v3
-        v4 = v + h * a3
-        a4 = axial - damping * v4 - (k2 - w3 * w3) * x4
-        b1 = -k1 * z - g
-        z2 = z + half * w
-        wz2 = w + half * b1
-        b2 = -k1 * z2 - g
-        z3 = z + half * wz2
-        wz3 = w + half * b2
-        b3 = -k1 * z3 - g
-        z4 = z + h * wz3
-        wz4 = w + h * b3
-        b4 = -k1 * z4 - g
-        sixth = h / 6.0
-        return (state[0] + sixth * (w1 + 4.0 * w2 + w3),
-                x + sixth * (v + 2.0 * (v2 + v3) + v4),
-                v + sixth * (a1 + 2.0 * (a2 + a3) + a4),
-                z + sixth * (w + 2.0 * (wz2 + wz3) + wz4),
-                w + sixth * (b1 + 2.0 * (b2 + b3) + b4))
+        at = self.omega_law.at
+        w1, _ = at(t)
+        w2, _ = at(t + 0.5 * h)
+        w3, _ = at(t + h)
+        theta, x, v, z, w = state
+        x, v = rk4_bead(x, v, w1, w2, w3, h, c)
+        z, w = rk4_hub(z, w, h, c)
+        return rk4_angle(theta, w1, w2, w3, h), x, v, z, w
 
     def step(self) -> str | None:
         """Advance one dt. A non-finite result is not committed: status 'failed'."""

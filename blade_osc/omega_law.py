@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class OmegaRamp:
@@ -43,6 +45,15 @@ class OmegaRamp:
         if t >= self.t_stop:
             return self.omega_stop, 0.0
         return self.omega_start + self.rate * (t - self.t_start), self.rate
+
+    def omega_array(self, t: np.ndarray) -> np.ndarray:
+        """omega at every time of the array t (the vectorised at(t)[0])."""
+        ramp = self.omega_start + self.rate * (t - self.t_start)
+        return np.where(t >= self.t_stop, self.omega_stop if self.omega_stop is not None
+                        else 0.0, ramp)
+
+    def omega_dot_array(self, t: np.ndarray) -> np.ndarray:
+        return np.where(t >= self.t_stop, 0.0, self.rate)
 
     def angle(self, t: float) -> float:
         """Angle turned between t_start and t, rad."""

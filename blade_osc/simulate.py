@@ -1,9 +1,17 @@
 """Batch runs: `simulate(params, t_end, dt)` returns the sampled trajectory.
 
+It is the real-time loop's RK4, with every step taken at once. For a linear
+ODE one RK4 step is an affine map y_{n+1} = P_n y_n + g_n whose P_n and g_n
+depend only on omega at the step's start, middle and end, so all maps are
+computed in one vectorised pass of the same stage functions the integrator
+steps with (integrator.rk4_bead, rk4_hub). Chaining the maps is a
+lower-triangular banded linear system, which LAPACK's triangular banded solver
+(dtbtrs, plain forward substitution) runs in compiled code. The result equals
+stepping RigIntegrator to rounding (test_simulate_equals_stepping).
+
 The run stops where the paper stops it: the first time |x| reaches the end of
-the rod, located inside the last step by re-integrating that step with a
-shorter RK4 step (so the exit time is as accurate as the integrator, not
-rounded to dt).
+the rod, located inside that step by re-integrating it with a shorter RK4
+step, so the exit time is as accurate as the integrator, not rounded to dt.
 """
 from __future__ import annotations
 
@@ -11,11 +19,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 from scipy.optimize import brentq
 
-from .dynamics import reactions
-from .integrator import RigIntegrator
-from .omega_law import OmegaRamp
+from .dynamics import Coefficients, reactions
+from .integrator import RigIntegrator, rk4_angle, rk4_bead, rk4_hub
+from .omega_law import OmegaRamp, brake_law
 from .params import RigParams
 
 EXIT_TIME_TOLERANCE = 1e-10  # s
@@ -42,41 +51,83 @@ class Trajectory:
                 'max_abs_R_z': float(np.max(np.abs(self.R_z)))}
 
 
+def chain_affine_steps(step, start, n_steps: int, forced: bool = True):
+    """Iterate the affine two-state map `step(p, q) -> (p', q')` (vectorised
+    over steps) n_steps times from `start`; returns both components at every
+    step, start included. forced=False: step(0, 0) is zero, skip computing it."""
+    def columns(p, q):
+        p_new, q_new = step(p, q)
+        return (np.broadcast_to(p_new, (n_steps,)), np.broadcast_to(q_new, (n_steps,)))
+    g = columns(0.0, 0.0) if forced else (0.0, 0.0)
+    p_of_p, q_of_p = (a - b for a, b in zip(columns(1.0, 0.0), g))
+    p_of_q, q_of_q = (a - b for a, b in zip(columns(0.0, 1.0), g))
+    # Unknowns interleaved as p0, q0, p1, q1, ...; row 2n+2 reads
+    # p_{n+1} - p_of_p p_n - p_of_q q_n = g_p and row 2n+3
+    # q_{n+1} - q_of_p p_n - q_of_q q_n = g_q. In LAPACK's lower band storage
+    # band[d, j] holds the matrix entry (j + d, j); Fortran order saves a copy.
+    size = 2 * (n_steps + 1)
+    band = np.zeros((4, size), order='F')
+    band[0] = 1.0
+    band[1, 1:-1:2] = -p_of_q
+    band[2, 0:-2:2] = -p_of_p
+    band[2, 1:-1:2] = -q_of_q
+    band[3, 0:-2:2] = -q_of_p
+    rhs = np.zeros((size, 1))
+    rhs[0:2, 0] = start
+    rhs[2::2, 0] = g[0]
+    rhs[3::2, 0] = g[1]
+    solution, info = lapack.dtbtrs(band, rhs, uplo='L')
+    if info != 0:
+        raise FloatingPointError(f'dtbtrs failed with info = {info}')
+    return solution[0::2, 0], solution[1::2, 0]
+
+
 def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
              omega_law: OmegaRamp | None = None) -> Trajectory:
     """Integrate from t = 0 to t_end (or to the exit from the rod) at step dt."""
     if not (math.isfinite(t_end) and t_end > 0.0):
         raise ValueError(f't_end = {t_end} s: must be a finite number > 0')
-    if omega_law is not None and omega_law.t_start != 0.0:
-        raise ValueError(f'omega_law starts at t = {omega_law.t_start} s; simulate() starts at 0')
-    integrator = RigIntegrator(params, dt, omega_law)
+    if not (math.isfinite(dt) and 0.0 < dt <= t_end):
+        raise ValueError(f'dt = {dt} s: must be a finite number in (0, t_end]')
+    law = omega_law if omega_law is not None else brake_law(params)
+    if law.t_start != 0.0:
+        raise ValueError(f'omega_law starts at t = {law.t_start} s; simulate() starts at 0')
     n_steps = int(math.ceil(t_end / dt - 1e-9))
-    rows = np.empty((n_steps + 1, 5))
-    rows[0] = integrator.state
-    length = params.half_length
+    t = dt * np.arange(n_steps + 1, dtype=float)
+    w1 = law.omega_array(t[:-1])
+    w2 = law.omega_array(t[:-1] + 0.5 * dt)
+    w3 = law.omega_array(t[1:])
+    c = Coefficients.of(params)
+    with np.errstate(over='ignore', invalid='ignore'):
+        x, xdot = chain_affine_steps(lambda p, q: rk4_bead(p, q, w1, w2, w3, dt, c),
+                                     (params.x0, params.v0), n_steps,
+                                     forced=c.axial_accel != 0.0)
+        z, zdot = chain_affine_steps(lambda p, q: rk4_hub(p, q, dt, c),
+                                     (params.z0, params.zdot0), n_steps)
+    theta = np.concatenate(([0.0], np.cumsum(rk4_angle(0.0, w1, w2, w3, dt))))
+
+    outside = np.flatnonzero(~(np.abs(x) < params.half_length))  # NaN counts as outside
     t_exit = None
     count = n_steps + 1
-    for k in range(1, n_steps + 1):
-        t_before, before = integrator.t, tuple(integrator.state)
-        message = integrator.step()
-        if message:
-            raise FloatingPointError(message)
-        if abs(integrator.state[1]) >= length:
-            def beyond(h):
-                return abs(integrator.advance(t_before, before, h)[1]) - length
-            h_exit = brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE)
-            t_exit = t_before + h_exit
-            rows[k] = integrator.advance(t_before, before, h_exit)
-            count = k + 1
-            break
-        rows[k] = integrator.state
-    rows = rows[:count]
-    t = dt * np.arange(count, dtype=float)
-    if t_exit is not None:
-        t[-1] = t_exit
-    law = integrator.omega_law
-    omega, omega_dot = np.array([law.at(tk) for tk in t]).T
-    theta, x, xdot, z, zdot = rows.T
-    R_y, R_z = reactions(integrator.coefficients, omega, omega_dot, x, xdot, z)
+    if outside.size:
+        k = int(outside[0])
+        if not (np.isfinite(x[k]) and np.isfinite(xdot[k])):
+            raise FloatingPointError(f'state diverged at t = {t[k]:.6f} s')
+        integrator = RigIntegrator(params, dt, law)
+        before = (theta[k - 1], x[k - 1], xdot[k - 1], z[k - 1], zdot[k - 1])
+        t_before = t[k - 1]
+
+        def beyond(h):
+            return abs(integrator.advance(t_before, before, h)[1]) - params.half_length
+        h_exit = brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE)
+        t_exit = t_before + h_exit
+        theta[k], x[k], xdot[k], z[k], zdot[k] = integrator.advance(t_before, before, h_exit)
+        t[k] = t_exit
+        count = k + 1
+    if not (np.all(np.isfinite(z[:count])) and np.all(np.isfinite(xdot[:count]))):
+        raise FloatingPointError('state diverged')
+    t, x, xdot, z, zdot, theta = (a[:count].copy() for a in (t, x, xdot, z, zdot, theta))
+    omega, omega_dot = law.omega_array(t), law.omega_dot_array(t)
+    R_y, R_z = reactions(c, omega, omega_dot, x, xdot, z)
     return Trajectory(t, x, xdot, z, zdot, theta, omega, omega_dot,
                       np.asarray(R_y), np.asarray(R_z), t_exit)

@@ -424,3 +424,24 @@ def test_set_params_applies_from_next_step():
         c.step()
         assert a.state == b.state
     assert abs(a.state[1] - c.state[1]) > 1e-6 and abs(a.state[3] - c.state[3]) > 1e-6
+
+
+@pytest.mark.parametrize('name', ['transient_i', 'transient_iv', 'forced'])
+def test_simulate_equals_stepping(name):
+    """simulate() chains the RK4 maps in one banded solve; it must be the same
+    numbers as stepping RigIntegrator, to rounding (1e-12 relative here)."""
+    from blade_osc.integrator import RigIntegrator
+    p = load_scenario(name).params
+    trajectory = simulate(p, 3.0, 1e-3)
+    integrator = RigIntegrator(p, 1e-3)
+    steps = len(trajectory.t) - 1 - (trajectory.t_exit is not None)
+    rows = [tuple(integrator.state)]
+    for _ in range(steps):
+        integrator.step()
+        rows.append(tuple(integrator.state))
+    theta, x, xdot, z, zdot = np.array(rows).T
+    n = len(rows)
+    for stepped, batch in ((theta, trajectory.theta), (x, trajectory.x), (xdot, trajectory.xdot),
+                           (z, trajectory.z), (zdot, trajectory.zdot)):
+        scale = np.max(np.abs(stepped)) + 1e-300
+        assert np.max(np.abs(stepped - batch[:n])) <= 1e-12 * scale
