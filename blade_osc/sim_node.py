@@ -124,7 +124,7 @@ class SimNode(Node):
         except ValueError as error:
             raise ConfigError(str(error)) from None
         self.emulator = Emulator(params, dt, limits)
-        self.pacer = Pacer(dt, get('real_time_factor'), self.steps_per_publish,
+        self.pacer = Pacer(dt, get('real_time_factor'), 1,
                            max(1, round(get('max_catch_up') * rate)))
         self.paused = get('start_paused')
         self.halt_reason = None
@@ -152,8 +152,7 @@ class SimNode(Node):
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._ready = True
-        period = 1.0 / (publish_rate * self.pacer.real_time_factor)
-        self.timer = self.create_timer(period, self._on_wakeup,
+        self.timer = self.create_timer(self._wakeup_period(), self._on_wakeup,
                                        clock=rclpy.clock.Clock(
                                            clock_type=rclpy.clock.ClockType.STEADY_TIME))
         self.diagnostics_timer = self.create_timer(
@@ -166,6 +165,15 @@ class SimNode(Node):
         self.get_logger().info(
             f'rig running: {rate} Hz integration, {publish_rate} Hz publishing, '
             f'real_time_factor {self.pacer.real_time_factor}')
+
+    def _wakeup_period(self) -> float:
+        """Wall-clock period of the loop: one publish period of sim time, but
+        no more than 1 kHz of wake-ups (a fast real_time_factor then publishes
+        several samples per wake-up instead of paying the executor more often)."""
+        factor = self.pacer.real_time_factor
+        period = max(self.steps_per_publish / (self.integration_rate * factor), 1e-3)
+        self.pacer.steps_per_wakeup = max(1, round(period * factor * self.integration_rate))
+        return period
 
     # -- parameters -------------------------------------------------------
     def _declare_all(self) -> None:
@@ -228,8 +236,7 @@ class SimNode(Node):
             elif change.name == 'real_time_factor':
                 self.pacer.set_real_time_factor(time.monotonic_ns(), self.emulator.step_count,
                                                 change.value)
-                self.timer.timer_period_ns = int(
-                    1e9 * self.steps_per_publish / (self.integration_rate * change.value))
+                self.timer.timer_period_ns = int(1e9 * self._wakeup_period())
             elif change.name == 'max_catch_up':
                 self.pacer.max_catch_up = max(1, round(change.value * self.integration_rate))
 
@@ -304,6 +311,8 @@ class SimNode(Node):
         wrench.wrench.force.y = r_y
         wrench.wrench.force.z = r_z
         self.wrench_pub.publish(wrench)
+        if self._level() != self._last_level:  # e.g. the bead reached an end stop
+            self._publish_diagnostics()
 
     def _halt(self, reason: str) -> None:
         self.halt_reason = reason
@@ -347,18 +356,23 @@ class SimNode(Node):
         return response
 
     # -- diagnostics --------------------------------------------------------------
+    def _level(self) -> bytes:
+        if self.halt_reason:
+            return DiagnosticStatus.ERROR
+        if self.emulator.latched_at:
+            return DiagnosticStatus.WARN
+        return DiagnosticStatus.OK
+
     def _publish_diagnostics(self) -> None:
         emulator = self.emulator
-        status = DiagnosticStatus(name='blade_sim: simulator', hardware_id=HARDWARE_ID)
+        status = DiagnosticStatus(name='blade_sim: simulator', hardware_id=HARDWARE_ID,
+                                  level=self._level())
         if self.halt_reason:
-            status.level, status.message = DiagnosticStatus.ERROR, f'halted: {self.halt_reason}'
+            status.message = f'halted: {self.halt_reason}'
         elif emulator.latched_at:
-            status.level = DiagnosticStatus.WARN
             status.message = f'bead on the end stop at x = {emulator.latched_at:+g} m'
-        elif self.paused:
-            status.level, status.message = DiagnosticStatus.OK, 'paused'
         else:
-            status.level, status.message = DiagnosticStatus.OK, 'running'
+            status.message = 'paused' if self.paused else 'running'
         now = time.monotonic_ns()
         values = {'sim_time': f'{emulator.t:.6f}', 'mode': emulator.mode,
                   'command': f'{emulator.command:g}',

@@ -1,0 +1,60 @@
+"""The benchmark's floor: a bare rclpy process with a 1 kHz steady timer that
+publishes the same two messages as the simulator (joint_states and
+reaction_wrench), with no physics.
+
+    python bench/bare_node.py events|single
+"""
+import sys
+
+from blade_osc.dds import use_loopback_profile
+
+use_loopback_profile()
+
+import rclpy  # noqa: E402
+import rclpy.clock  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from blade_osc.node_runtime import make_executor, spin  # noqa: E402
+
+
+class Bare(Node):
+    def __init__(self):
+        super().__init__('blade_bench_bare')
+        self.joints = self.create_publisher(JointState, 'joint_states', 10)
+        self.wrench = self.create_publisher(WrenchStamped, 'reaction_wrench', 10)
+        self.joint_msg = JointState(name=['rotor_joint', 'bead_joint', 'lift_joint'])
+        self.wrench_msg = WrenchStamped()
+        self.count = 0
+        self.create_timer(1e-3, self.tick,
+                          clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
+
+    def tick(self):
+        self.count += 1
+        self.joint_msg.header.stamp.nanosec = (self.count % 1000) * 1_000_000
+        self.joint_msg.header.stamp.sec = self.count // 1000
+        self.joint_msg.position = [0.0, 0.0, 0.0]
+        self.joint_msg.velocity = [0.0, 0.0, 0.0]
+        self.joint_msg.effort = [0.0, 0.0, 0.0]
+        self.joints.publish(self.joint_msg)
+        self.wrench_msg.header.stamp = self.joint_msg.header.stamp
+        self.wrench.publish(self.wrench_msg)
+
+
+def main():
+    rclpy.init()
+    node = Bare()
+    executor = make_executor(sys.argv[1])
+    executor.add_node(node)
+    try:
+        spin(executor)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,305 @@
+"""blade_osc benchmarks: every figure against a peer measured in the same run.
+
+    python bench/run.py [--short] [--out bench/results.json]
+
+1. Real-time loop: the simulator at 1 kHz integration and 1 kHz publishing,
+   RTF 1, for 60 s (short: 5 s) in its own process, with one subscriber
+   process. Peers: a bare rclpy process with the same executor, a 1 kHz timer
+   and the same two publishes (the floor), and the same with the
+   SingleThreadedExecutor.
+2. Faster than real time: the highest real_time_factor the simulator keeps
+   up with (publishing at 100 Hz of sim time) without overruns.
+3. Batch: simulate() of 10 s at 1 kHz against scipy solve_ivp DOP853 and LSODA
+   tuned to the same final error against the closed form.
+4. Closed form: the fast scipy.special path against mpmath.
+
+It is a benchmark, not a test: it prints and writes figures and never fails
+on a slow machine. DDS stays on loopback (the package's profile) with a
+random ROS_DOMAIN_ID.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from blade_osc.dds import use_loopback_profile  # noqa: E402
+
+TICKS = os.sysconf('SC_CLK_TCK')
+
+
+def process_cpu_seconds(pid: int) -> float:
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / TICKS  # utime + stime
+
+
+def rss_mib(pid: int, key: str = 'VmRSS') -> float:
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith(key + ':'):
+            return int(line.split()[1]) / 1024.0
+    return float('nan')
+
+
+def spread(values) -> dict:
+    values = list(values)
+    if not values:
+        return {'min': None, 'median': None, 'max': None}
+    return {'min': min(values), 'median': statistics.median(values), 'max': max(values)}
+
+
+def percentile(values, q):
+    return float(np.percentile(values, q)) if len(values) else float('nan')
+
+
+def start(command: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True)
+
+
+def stop(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def run_loop(target: list[str], seconds: float, warmup: float = 2.0,
+             commands: bool = True) -> dict:
+    """Start `target` and a probe; CPU and memory of target over the probe's window."""
+    process = start(target)
+    probe = None
+    try:
+        time.sleep(warmup)
+        probe = start([sys.executable, str(HERE / 'probe.py'), str(seconds)]
+                      + (['--commands'] if commands else []))
+        # The probe's window starts at its first message; sample around it.
+        time.sleep(1.0)
+        cpu_start, wall_start = process_cpu_seconds(process.pid), time.monotonic()
+        rss_start = rss_mib(process.pid)
+        output, _ = probe.communicate(timeout=seconds + 60)
+        cpu_end, wall_end = process_cpu_seconds(process.pid), time.monotonic()
+        rss_end, rss_peak = rss_mib(process.pid), rss_mib(process.pid, 'VmHWM')
+    finally:
+        if probe is not None and probe.poll() is None:
+            probe.kill()
+        stop(process)
+    data = json.loads(output)
+    received = np.array(data['received_ns'], dtype=float) * 1e-9
+    stamps = np.array(data['stamps_ns'], dtype=float) * 1e-9
+    periods = np.diff(received) * 1e3  # ms
+    result = {
+        'cpu_percent': 100.0 * (cpu_end - cpu_start) / (wall_end - wall_start),
+        'messages': len(received), 'wrenches': data['wrenches'],
+        'period_ms': {'p50': percentile(periods, 50), 'p99': percentile(periods, 99),
+                      'max': float(periods.max()) if len(periods) else float('nan')},
+        'rss_mib': {'start': rss_start, 'end': rss_end, 'peak': rss_peak,
+                    'growth': rss_end - rss_start},
+    }
+    if len(stamps) > 1:
+        # Sim time minus the probe's steady clock, first second against last
+        # second of the window (medians, so one late delivery does not count).
+        offset = stamps - received
+        first = offset[received <= received[0] + 1.0]
+        last = offset[received >= received[-1] - 1.0]
+        result['drift_ms'] = 1e3 * (float(np.median(last)) - float(np.median(first)))
+    if data['latencies_s']:
+        latencies = np.array(data['latencies_s']) * 1e3
+        result['command_latency_ms'] = {'p50': percentile(latencies, 50),
+                                        'p99': percentile(latencies, 99),
+                                        'count': len(latencies)}
+    if data['diagnostics']:
+        first, last = data['diagnostics'][0], data['diagnostics'][-1]
+        result['overruns'] = int(last['overruns']) - int(first['overruns'])
+        result['catch_up_throttled'] = (int(last['catch_up_throttled'])
+                                        - int(first['catch_up_throttled']))
+        result['sim_lag_s'] = float(last['lag_s'])
+    return result
+
+
+def sim_command(executor: str, *parameters: str) -> list[str]:
+    command = [sys.executable, '-m', 'blade_osc.sim_node', '--ros-args']
+    for parameter in parameters:
+        command += ['-p', parameter]
+    return ['env', f'BLADE_OSC_EXECUTOR={executor}'] + command
+
+
+def bench_real_time(short: bool, repeats: int) -> dict:
+    seconds = 5.0 if short else 60.0
+    results = {}
+    for executor in ('events', 'single'):
+        for name, command in (
+                (f'sim_{executor}', sim_command(executor, 'integration_rate:=1000',
+                                                'publish_rate:=1000', 'publish_clock:=false')),
+                (f'bare_{executor}', [sys.executable, str(HERE / 'bare_node.py'), executor])):
+            runs = [run_loop(command, seconds if name == 'sim_events' else min(seconds, 10.0),
+                             commands=name.startswith('sim'))
+                    for _ in range(repeats)]
+            results[name] = {'runs': runs,
+                             'cpu_percent': spread(r['cpu_percent'] for r in runs)}
+            print(f'  {name}: cpu {results[name]["cpu_percent"]["median"]:.1f} %', flush=True)
+    return results
+
+
+def bench_max_rtf(short: bool) -> dict:
+    seconds = 2.0 if short else 5.0
+    sustained, trials = 0.0, []
+    for factor in (5, 10, 20, 50, 100, 200):
+        run = run_loop(sim_command('events', 'publish_rate:=100', 'publish_clock:=true',
+                                   f'real_time_factor:={factor}'),
+                       seconds, warmup=2.0, commands=False)
+        ok = run.get('overruns', 1) == 0 and run.get('catch_up_throttled', 1) == 0
+        trials.append({'real_time_factor': factor, 'overruns': run.get('overruns'),
+                       'throttled': run.get('catch_up_throttled'),
+                       'cpu_percent': run['cpu_percent'], 'sim_lag_s': run.get('sim_lag_s')})
+        print(f'  RTF {factor}: overruns {run.get("overruns")}, cpu {run["cpu_percent"]:.0f} %',
+              flush=True)
+        if not ok:
+            break
+        sustained = factor
+    return {'sustained': sustained, 'trials': trials}
+
+
+def bench_batch(short: bool) -> dict:
+    from scipy.integrate import solve_ivp
+
+    from blade_osc import load_scenario, simulate
+    from blade_osc.closed_form import closed_form
+    params = load_scenario('transient_i').params
+    check = np.linspace(0.0, 10.0, 101)
+    x_ref, _ = closed_form(params, check)
+    repeats = 5 if short else 20
+
+    def timed(function):
+        times = []
+        for _ in range(repeats):
+            begin = time.perf_counter()
+            value = function()
+            times.append(time.perf_counter() - begin)
+        return value, times
+
+    trajectory, sim_times = timed(lambda: simulate(params, 10.0, 1e-3))
+    # Every 100th step is a check time.
+    sim_error = float(np.max(np.abs(trajectory.x[::100] - x_ref)))
+
+    def rhs(t, y):
+        # The same five states and outputs as simulate(): theta, x, xdot, z, zdot.
+        omega = max(params.omega0 + params.angular_accel * t, 0.0)
+        return [omega, y[2], -params.damping_rate * y[2] - (params.k2 - omega * omega) * y[1],
+                y[4], -params.k1 * y[3] - params.gravity]
+
+    peers = {}
+    for method in ('DOP853', 'LSODA'):
+        # The loosest rtol whose error is still at or below simulate()'s (the
+        # tightest tried if none reaches it: then "equal error" is not met).
+        chosen = None
+        for rtol in (1e-9, 3e-10, 1e-10, 3e-11, 1e-11, 3e-12, 1e-12, 3e-13, 1e-13):
+            solution = solve_ivp(rhs, (0.0, 10.0), [0.0, params.x0, params.v0, 0.0, 0.0],
+                                 method=method, rtol=rtol, atol=rtol * 1e-3,
+                                 t_eval=np.linspace(0.0, 10.0, 10001))
+            chosen = (rtol, float(np.max(np.abs(solution.y[1][::100] - x_ref))))
+            if chosen[1] <= sim_error:
+                break
+        rtol = chosen[0]
+        _, times = timed(lambda: solve_ivp(rhs, (0.0, 10.0), [0.0, params.x0, params.v0, 0.0, 0.0],
+                                           method=method, rtol=rtol, atol=rtol * 1e-3,
+                                           t_eval=np.linspace(0.0, 10.0, 10001)))
+        peers[method] = {'rtol': rtol, 'error': chosen[1], 'seconds': spread(times),
+                         'equal_error': chosen[1] <= sim_error}
+    return {'simulate': {'error': sim_error, 'seconds': spread(sim_times)}, **peers}
+
+
+def table(rows) -> str:
+    lines = [f'{"target":44} {"measured":>12} {"target":>12} {"unit":8} met']
+    for row in rows:
+        measured = row['measured']
+        text = f'{measured:12.3f}' if isinstance(measured, float) else f'{measured!s:>12}'
+        lines.append(f'{row["name"]:44} {text} {row["target"]!s:>12} {row["unit"]:8} '
+                     f'{"yes" if row["met"] else "NO"}')
+    return '\n'.join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--short', action='store_true', help='a quick run (about 2 min)')
+    parser.add_argument('--out', default=str(HERE / 'results.json'))
+    args = parser.parse_args(argv)
+    use_loopback_profile()
+    os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 100)))
+    repeats = 1 if args.short else 3
+
+    print('1. real-time loop', flush=True)
+    loop = bench_real_time(args.short, repeats)
+    print('2. faster than real time', flush=True)
+    rtf = bench_max_rtf(args.short)
+    print('3. batch integration', flush=True)
+    batch = bench_batch(args.short)
+    print('4. closed form', flush=True)
+    try:
+        sys.path.insert(0, str(HERE))
+        import closed_form_bench
+        closed = closed_form_bench.run(short=args.short)
+    except ImportError as error:
+        closed = {'error': f'not available: {error}'}
+
+    sim = loop['sim_events']['runs'][0]
+    sim_cpu = loop['sim_events']['cpu_percent']['median']
+    floor_cpu = loop['bare_events']['cpu_percent']['median']
+    latency_p99 = sim.get('command_latency_ms', {}).get('p99', float('nan'))
+    dop = batch['DOP853']['seconds']['median'] / batch['simulate']['seconds']['median']
+    rows = [
+        {'name': 'sim CPU / bare-rclpy floor (EventsExecutor)', 'measured': sim_cpu / floor_cpu,
+         'target': '<= 1.3', 'unit': 'ratio', 'met': sim_cpu / floor_cpu <= 1.3},
+        {'name': 'publish period p99', 'measured': sim['period_ms']['p99'], 'target': '<= 1.3',
+         'unit': 'ms', 'met': sim['period_ms']['p99'] <= 1.3},
+        {'name': 'sim-time drift at the end', 'measured': abs(sim.get('drift_ms', float('nan'))),
+         'target': '<= 1.0', 'unit': 'ms', 'met': abs(sim.get('drift_ms', 1e9)) <= 1.0},
+        {'name': 'command -> state latency p99', 'measured': latency_p99, 'target': '<= 1.5',
+         'unit': 'ms', 'met': latency_p99 <= 1.5},
+        {'name': 'sustained real-time factor', 'measured': float(rtf['sustained']),
+         'target': '>= 50', 'unit': 'x', 'met': rtf['sustained'] >= 50},
+        {'name': 'batch: DOP853 time / simulate() time', 'measured': dop, 'target': '>= 20',
+         'unit': 'ratio', 'met': dop >= 20 and batch['simulate']['error'] <= 1e-9
+         and batch['DOP853']['equal_error']},
+    ]
+    if 'speedup' in closed:
+        rows.append({'name': 'closed form: mpmath time / fast time', 'measured': closed['speedup'],
+                     'target': '>= 100', 'unit': 'ratio',
+                     'met': closed['speedup'] >= 100 and closed.get('max_rel_error', 1) <= 1e-10})
+    results = {'short': args.short, 'machine': {'cpus': os.cpu_count()},
+               'targets': rows, 'real_time_loop': loop, 'max_rtf': rtf, 'batch': batch,
+               'closed_form': closed}
+    Path(args.out).write_text(json.dumps(results, indent=1, default=float))
+    print()
+    print(table(rows))
+    print(f'\nsim: cpu {sim_cpu:.1f} %, bare floor {floor_cpu:.1f} %, '
+          f'SingleThreadedExecutor sim {loop["sim_single"]["cpu_percent"]["median"]:.1f} % '
+          f'/ floor {loop["bare_single"]["cpu_percent"]["median"]:.1f} %; '
+          f'period p50 {sim["period_ms"]["p50"]:.3f} ms max {sim["period_ms"]["max"]:.3f} ms; '
+          f'overruns {sim.get("overruns")}; RSS {sim["rss_mib"]["end"]:.1f} MiB '
+          f'(growth {sim["rss_mib"]["growth"]:+.2f} MiB, peak {sim["rss_mib"]["peak"]:.1f})')
+    print(f'batch: simulate {batch["simulate"]["seconds"]["median"] * 1e3:.2f} ms '
+          f'(error {batch["simulate"]["error"]:.1e}), DOP853 '
+          f'{batch["DOP853"]["seconds"]["median"] * 1e3:.2f} ms (error '
+          f'{batch["DOP853"]["error"]:.1e}), LSODA {batch["LSODA"]["seconds"]["median"] * 1e3:.2f}'
+          f' ms (error {batch["LSODA"]["error"]:.1e})')
+    print(f'written: {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
