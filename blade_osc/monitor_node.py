@@ -1,0 +1,242 @@
+"""blade_monitor: the rig's safety monitor over ROS 2 (executable `monitor`).
+
+A thin adapter: the levels, the interlock and the forecast are in safety.py.
+
+Topics (relative names, like the simulator's; reliable, depth 10):
+  subscribes  joint_states     sensor_msgs/JointState      the state (rotor, bead, lift joints)
+              reaction_wrench  geometry_msgs/WrenchStamped R_y = force.y
+              brake_torque     std_msgs/Float64            commands, for the forecast's omega law
+              omega_cmd        std_msgs/Float64
+  publishes   /diagnostics     diagnostic_msgs/DiagnosticArray  1 Hz and at once on a level change
+              ~/safe           std_msgs/Bool  transient local, depth 1: on every change; false
+                               until fresh data arrives, and while anything is ERROR or STALE
+                               or the interlock is latched
+              brake_torque     max_brake_torque while the interlock is latched (interlock: brake)
+Service: ~/reset (Trigger) releases the interlock; it re-latches at once if the
+condition still holds (success false, and the message says why).
+
+The interlock (interlock: brake) latches on any ERROR and on STALE data, but
+not before the first sample has arrived: a monitor started ahead of the rig
+must not brake a rig that is not running yet. A sim that pauses (~/pause,
+`duration`) stops publishing, so it goes STALE and trips the interlock too.
+WARN is still safe. Freshness is judged on the steady clock, so it works
+whatever /clock does; the forecast is in sim time (header stamps).
+"""
+from __future__ import annotations
+
+import time
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64
+from std_srvs.srv import Trigger
+
+from .node_runtime import ConfigError, run_node
+from .params import FIELDS, RigParams
+from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor
+from .scenarios import config_dir, read_ros_parameters
+from .sim_node import (BUILTIN_PARAMETERS, HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS,
+                       descriptor)
+
+NODE_NAME = 'blade_monitor'
+TICK_PERIOD = 0.1  # s, steady: forecast, freshness, and the latched brake re-sent at 10 Hz
+DIAGNOSTICS_PERIOD = 1.0  # s, steady
+
+
+def package_defaults() -> dict:
+    """Defaults of config/rig.yaml (its `/**` section, and a blade_monitor one if any)."""
+    return read_ros_parameters(config_dir() / 'rig.yaml', node_name=NODE_NAME)
+
+
+def sim_time_of(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+class MonitorNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._ready = False
+        self._declare_all()
+        try:
+            config = MonitorConfig.from_values(
+                {name: self.get_parameter(name).value for name in self._names})
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+        self.core = SafetyMonitor(config)
+        self._levels = None  # of the last published diagnostics
+        self._safe = None  # last published ~/safe
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
+        self.safe_pub = self.create_publisher(Bool, '~/safe', latched)
+        self.brake_pub = self.create_publisher(Float64, 'brake_torque', reliable)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, reliable)
+        self.create_subscription(WrenchStamped, 'reaction_wrench', self._on_reaction, reliable)
+        self.create_subscription(Float64, 'brake_torque',
+                                 lambda msg: self._on_command('brake_torque', msg.data), reliable)
+        self.create_subscription(Float64, 'omega_cmd',
+                                 lambda msg: self._on_command('omega_cmd', msg.data), reliable)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._ready = True
+
+        steady = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
+        self.create_timer(TICK_PERIOD, self._on_tick, clock=steady)
+        self.create_timer(DIAGNOSTICS_PERIOD, lambda: self._evaluate(publish=True), clock=steady)
+        self._evaluate(publish=True)
+        self.get_logger().info(
+            f'monitoring: L = {config.rig.half_length:g} m, warn at {config.warn_fraction:g}, '
+            f'ry_limit {config.ry_limit:g} N, stale after {config.stale_timeout:g} s, '
+            f'interlock {config.interlock}, forecast {config.forecast_horizon:g} s')
+
+    # -- parameters -------------------------------------------------------
+    def _declare_all(self) -> None:
+        defaults = package_defaults()
+        specs = {name: (defaults.get(name, getattr(RigParams, name)),
+                        f'{spec.description}, {spec.unit}', (spec.low, spec.high),
+                        name in STRUCTURAL_FIELDS)
+                 for name, spec in FIELDS.items()}
+        specs.update({name: (defaults.get(name, value),
+                             f'{description}, {unit}' if unit else description, bounds, False)
+                      for name, (value, unit, description, bounds) in OWN_PARAMETERS.items()})
+        self._names = list(specs)
+        # rclpy offers no public accessor for the overrides it parsed.
+        overrides = set(getattr(self, '_parameter_overrides', {}))
+        # The simulator's keys in config/rig.yaml's shared section are its own, not typos.
+        unknown = sorted(overrides - set(specs) - set(defaults) - BUILTIN_PARAMETERS)
+        if unknown:
+            raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}; known: '
+                              f'{", ".join(sorted(specs))}')
+        for name, (value, description, bounds, read_only) in specs.items():
+            try:
+                self.declare_parameter(name, value,
+                                       descriptor(name, description, bounds, read_only, value))
+            except InvalidParameterTypeException as error:
+                raise ConfigError(f'parameter {name}: wrong type ({error}); '
+                                  f'expected a value like {value!r}') from None
+            except (InvalidParameterValueException, ParameterException) as error:
+                raise ConfigError(f'parameter {name}: {error}') from None
+
+    def _changed_config(self, changes) -> MonitorConfig:
+        return self.core.config.replace(
+            **{c.name: c.value for c in changes if c.name in self._names})
+
+    def _check_parameters(self, changes) -> SetParametersResult:
+        if not self._ready:
+            return SetParametersResult(successful=True)
+        try:
+            config = self._changed_config(changes)
+        except (ValueError, TypeError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        problem = self.core.config_problem(config)
+        if problem:
+            return SetParametersResult(successful=False, reason=problem)
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, changes) -> None:
+        if self._ready:
+            self.core.set_config(self._changed_config(changes))
+            self._evaluate(publish=True)
+
+    # -- inputs -------------------------------------------------------------
+    def _on_joint_states(self, msg: JointState) -> None:
+        index = {name: i for i, name in enumerate(msg.name)}
+        try:
+            rotor, bead, lift = (index[name] for name in JOINT_NAMES)
+            state = RigState(sim_time_of(msg.header.stamp), msg.position[rotor],
+                             msg.position[bead], msg.velocity[bead], msg.position[lift],
+                             msg.velocity[lift], msg.velocity[rotor])
+        except (KeyError, IndexError):
+            self.get_logger().warning(
+                f'joint_states without positions and velocities of {", ".join(JOINT_NAMES)}: '
+                'ignored', throttle_duration_sec=5.0)
+            return
+        restarted = self.core.on_joint_state(time.monotonic(), state)
+        self._evaluate()
+        if restarted and self.core.interlock.latched:
+            # A reset of the rig put it back on its initial torque: brake again now.
+            self._brake()
+
+    def _on_reaction(self, msg: WrenchStamped) -> None:
+        self.core.on_reaction(time.monotonic(), msg.wrench.force.y)
+        self._evaluate()
+
+    def _on_command(self, topic: str, value: float) -> None:
+        self.core.on_command(topic, value)
+        # Override at once any command but the brake itself (which is also
+        # how the monitor's own brake comes back here), so that a controller
+        # cannot drive the rig while the interlock holds.
+        if self.core.interlock.latched and not (
+                topic == 'brake_torque' and value == self.core.config.max_brake_torque):
+            self._brake()
+
+    # -- outputs ------------------------------------------------------------
+    def _publish(self, publisher, msg) -> None:
+        try:
+            publisher.publish(msg)
+        except Exception:
+            if self.context.ok():
+                raise
+            # SIGINT/SIGTERM shut rclpy down under a running callback: nobody to tell.
+
+    def _brake(self) -> None:
+        self._publish(self.brake_pub, Float64(data=self.core.config.max_brake_torque))
+
+    def _on_tick(self) -> None:
+        self.core.update_forecast()
+        self._evaluate()
+        if self.core.interlock.latched:
+            self._brake()
+
+    def _evaluate(self, publish: bool = False) -> None:
+        """Assess now; publish the diagnostics if asked or if a level changed,
+        ~/safe if it changed, and brake if the interlock just latched."""
+        assessment = self.core.assess(time.monotonic())
+        if assessment.tripped:
+            self._brake()
+            self.get_logger().error(f'interlock latched: {self.core.interlock.reason}; '
+                                    f'braking with {self.core.config.max_brake_torque:g} N*m '
+                                    'until ~/reset')
+        if publish or assessment.levels != self._levels:
+            array = DiagnosticArray(status=[
+                DiagnosticStatus(level=bytes([status.level]), name=status.name,
+                                 message=status.message, hardware_id=HARDWARE_ID,
+                                 values=[KeyValue(key=key, value=value)
+                                         for key, value in status.values.items()])
+                for status in assessment.statuses])
+            array.header.stamp = self.get_clock().now().to_msg()
+            self._publish(self.diagnostics_pub, array)
+            self._levels = assessment.levels
+        if assessment.safe != self._safe:
+            self._publish(self.safe_pub, Bool(data=assessment.safe))
+            self._safe = assessment.safe
+
+    def _on_reset(self, request, response):
+        response.success, response.message = self.core.reset_interlock(time.monotonic())
+        # Two call sites: rclpy refuses one call site logging at two severities.
+        if response.success:
+            self.get_logger().info(f'~/reset: {response.message}')
+        else:
+            self.get_logger().warning(f'~/reset: {response.message}')
+        if self.core.interlock.latched:
+            self._brake()
+        self._evaluate(publish=True)
+        return response
+
+
+def main(args=None):
+    raise SystemExit(run_node(MonitorNode, args))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,479 @@
+"""The safety monitor's logic, without ROS (monitor_node.py is the ROS adapter).
+
+From the state the rig publishes, `SafetyMonitor` rates four things:
+  bead position   |x| against the end stops at +-L
+  reaction R_y    |R_y| against ry_limit
+  data freshness  age of the last joint_states and reaction_wrench (steady clock)
+  forecast        the state integrated ahead under the last commanded omega law:
+                  will |x| reach L or |R_y| exceed ry_limit within forecast_horizon?
+and keeps the interlock, which latches on an ERROR or a STALE and holds until
+reset_interlock() (the node's ~/reset).
+
+Levels are diagnostic_msgs/DiagnosticStatus's, as plain ints, so that this
+module needs no ROS. Times: `now` is steady-clock seconds (time.monotonic()),
+`t` is the rig's sim time; the forecast works in sim time.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from scipy.optimize import brentq
+
+from .dynamics import reactions
+from .integrator import RigIntegrator
+from .omega_law import OmegaRamp, setpoint_law, torque_law
+from .params import FIELDS, RigParams, field_problem
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3  # DiagnosticStatus.OK, WARN, ERROR, STALE
+LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
+INTERLOCK_MODES = ('none', 'brake')
+COMMAND_TOPICS = ('brake_torque', 'omega_cmd')
+STREAMS = ('joint_states', 'reaction_wrench')
+STATUS_NAMES = ('blade_monitor: bead position', 'blade_monitor: reaction R_y',
+                'blade_monitor: data freshness', 'blade_monitor: forecast and interlock')
+# Coarse on purpose: it keeps a 2 s forecast at 400 RK4 steps (a few ms of
+# CPU). The bead's frequencies are ~3 rad/s, so RK4's error at 5 ms is far
+# below what matters here, and brentq locates the crossing inside the step.
+FORECAST_STEP = 0.005  # s of sim time
+
+# name: (default, unit, description, (low, high) or choices). The defaults
+# match config/rig.yaml, which the node reads; these serve tests and scripts.
+LIMIT_PARAMETERS = {
+    'max_brake_torque': (10.0, 'N*m', 'brake torque the interlock commands; the simulator '
+                         'refuses larger |brake_torque| commands', (1e-6, 1e6)),
+    'max_angular_accel': (1.0, 'rad/s^2', 'slew rate at which omega tracks omega_cmd (the '
+                          'forecast of an omega_cmd)', (1e-6, 1e6)),
+}
+MONITOR_PARAMETERS = {
+    'warn_fraction': (0.9, '', 'WARN from this fraction of L and of ry_limit', (0.01, 1.0)),
+    'ry_limit': (10.0, 'N', 'ERROR when |R_y| exceeds this', (1e-6, 1e9)),
+    'stale_timeout': (0.5, 's', 'STALE when joint_states or reaction_wrench has been silent '
+                      'this long (steady clock)', (0.01, 60.0)),
+    'interlock': ('brake', '', 'brake: on ERROR or STALE command max_brake_torque and latch '
+                  'until ~/reset; none: report only', INTERLOCK_MODES),
+    # Capped so that one forecast stays below ~2000 steps (~20 ms).
+    'forecast_horizon': (2.0, 's', 'how far ahead in sim time the forecast looks; 0 turns '
+                         'it off', (0.0, 10.0)),
+}
+OWN_PARAMETERS = {**LIMIT_PARAMETERS, **MONITOR_PARAMETERS}
+
+
+def parameter_problem(name: str, value) -> str | None:
+    """Why `value` is not acceptable for monitor parameter `name`, or None."""
+    if name in FIELDS:
+        return field_problem(name, value)
+    if name not in OWN_PARAMETERS:
+        return f'{name}: unknown monitor parameter'
+    _, unit, _, bounds = OWN_PARAMETERS[name]
+    if isinstance(bounds[0], str):
+        if value not in bounds:
+            return f'{name} = {value!r}: must be one of {", ".join(bounds)}'
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return f'{name} = {value!r}: must be a real number' + (f' in {unit}' if unit else '')
+    low, high = bounds
+    if not (math.isfinite(value) and low <= value <= high):
+        unit = f' {unit}' if unit else ''
+        return f'{name} = {value}{unit}: must be a finite number in [{low:g}, {high:g}]{unit}'
+    return None
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """Everything the monitor is told about the rig and its limits, validated."""
+
+    rig: RigParams = field(default_factory=RigParams)
+    max_brake_torque: float = 10.0
+    max_angular_accel: float = 1.0
+    warn_fraction: float = 0.9
+    ry_limit: float = 10.0
+    stale_timeout: float = 0.5
+    interlock: str = 'brake'
+    forecast_horizon: float = 2.0
+
+    def __post_init__(self):
+        for name in OWN_PARAMETERS:
+            problem = parameter_problem(name, getattr(self, name))
+            if problem:
+                raise ValueError(problem)
+            if name != 'interlock':
+                object.__setattr__(self, name, float(getattr(self, name)))
+
+    @classmethod
+    def from_values(cls, values: dict) -> 'MonitorConfig':
+        """From flat parameter values (RigParams fields and the monitor's own)."""
+        return cls().replace(**values)
+
+    def replace(self, **changes) -> 'MonitorConfig':
+        """A validated copy; RigParams fields go to `rig`, the rest to the monitor."""
+        unknown = sorted(set(changes) - set(FIELDS) - set(OWN_PARAMETERS))
+        if unknown:
+            raise ValueError(f'unknown monitor parameter(s) {", ".join(unknown)}')
+        rig = {name: value for name, value in changes.items() if name in FIELDS}
+        own = {name: value for name, value in changes.items() if name in OWN_PARAMETERS}
+        return dataclasses.replace(self, rig=self.rig.replace(**rig) if rig else self.rig,
+                                   **own)
+
+
+class RigState(NamedTuple):
+    """One joint_states sample: sim time and the state the forecast starts from."""
+
+    t: float  # s, sim time (header.stamp)
+    theta: float
+    x: float
+    xdot: float
+    z: float
+    zdot: float
+    omega: float
+
+
+# -- levels -------------------------------------------------------------------
+
+def position_level(x: float, half_length: float, warn_fraction: float) -> int:
+    """OK below warn_fraction*L, WARN from there, ERROR on the end stop (|x| >= L)."""
+    if abs(x) >= half_length:
+        return ERROR
+    return WARN if abs(x) >= warn_fraction * half_length else OK
+
+
+def reaction_level(r_y: float, ry_limit: float, warn_fraction: float) -> int:
+    """OK below warn_fraction*ry_limit, WARN from there, ERROR above ry_limit."""
+    if not math.isfinite(r_y) or abs(r_y) > ry_limit:
+        return ERROR
+    return WARN if abs(r_y) >= warn_fraction * ry_limit else OK
+
+
+def freshness_level(silences, stale_timeout: float) -> int:
+    """STALE if any stream has been silent longer than stale_timeout, or if
+    nothing ever arrived (silence None)."""
+    return STALE if any(s is None or s > stale_timeout for s in silences) else OK
+
+
+# -- forecast ---------------------------------------------------------------------
+
+def describe_command(command) -> str:
+    kind, value = command
+    return f'{kind} {value:g} ' + ('N*m' if kind == 'brake_torque' else 'rad/s')
+
+
+def omega_law_for(config: MonitorConfig, command, omega: float, t: float) -> OmegaRamp:
+    """The omega law from (t, omega) on under `command` ((topic, value), or None:
+    the parameters' brake_torque, which the rig runs until its first command).
+
+    Every law is a ramp that depends only on the current omega, so building it
+    from the latest state gives the rest of the law the rig is following."""
+    kind, value = command or ('brake_torque', config.rig.brake_torque)
+    if kind == 'brake_torque':
+        return torque_law(omega, value, config.rig.shaft_inertia, t)
+    if kind == 'omega_cmd':
+        return setpoint_law(omega, value, config.max_angular_accel, t)
+    raise ValueError(f'unknown command topic {kind!r}')
+
+
+@dataclass(frozen=True)
+class Forecast:
+    t_from: float  # sim time of the state it starts from, s
+    horizon: float  # s
+    law: str  # the command it assumed
+    time_to_limit: float | None  # s of sim time after t_from; None: no crossing in the horizon
+    limit: str | None  # 'position' (|x| reaches L) or 'reaction' (|R_y| exceeds ry_limit)
+    steps: int  # RK4 steps it took
+
+    @property
+    def crossing_time(self) -> float | None:
+        return None if self.time_to_limit is None else self.t_from + self.time_to_limit
+
+
+def forecast(config: MonitorConfig, state: RigState, command=None,
+             step: float = FORECAST_STEP) -> Forecast:
+    """Whether and when, within forecast_horizon, |x| reaches L or |R_y|
+    exceeds ry_limit, integrating from `state` under `command`. The rig's end
+    stop is not modelled: the forecast ends at the first crossing."""
+    horizon = config.forecast_horizon
+    law_text = describe_command(command or ('brake_torque', config.rig.brake_torque))
+    law = omega_law_for(config, command, state.omega, state.t)
+    integrator = RigIntegrator(config.rig, step, law)
+    integrator.state[:] = [state.theta, state.x, state.xdot, state.z, state.zdot]
+    coefficients = integrator.coefficients
+    length, ry_limit = config.rig.half_length, config.ry_limit
+
+    def position_excess(t, s):
+        return abs(s[1]) - length
+
+    def reaction_excess(t, s):
+        omega, omega_dot = law.at(t)
+        return abs(reactions(coefficients, omega, omega_dot, s[1], s[2], s[3])[0]) - ry_limit
+
+    def result(time_to_limit=None, limit=None):
+        return Forecast(state.t, horizon, law_text, time_to_limit, limit, integrator.step_count)
+
+    start = integrator.state
+    # The position limit is reached at |x| = L; the reaction one is exceeded above ry_limit.
+    if position_excess(state.t, start) >= 0.0:
+        return result(0.0, 'position')
+    if reaction_excess(state.t, start) > 0.0:
+        return result(0.0, 'reaction')
+    for _ in range(math.ceil(horizon / step - 1e-9)):
+        t_before, before = integrator.t, tuple(integrator.state)
+        if integrator.step():
+            break  # diverged without crossing: cannot happen for a finite horizon
+        crossings = []
+        for limit, excess in (('position', position_excess), ('reaction', reaction_excess)):
+            if excess(integrator.t, integrator.state) >= 0.0:
+                # Where inside this step: re-integrate the step with a shorter one.
+                h = brentq(lambda h: excess(t_before + h, integrator.advance(t_before, before, h)),
+                           0.0, step, xtol=1e-9)
+                crossings.append((h, limit))
+        if crossings:
+            h, limit = min(crossings)
+            time_to_limit = t_before + h - state.t
+            return result(time_to_limit, limit) if time_to_limit <= horizon else result()
+    return result()
+
+
+# -- the interlock and the monitor ----------------------------------------------------
+
+class Interlock:
+    """Latches on trip() (in mode 'brake') and stays latched until release()."""
+
+    def __init__(self):
+        self.latched = False
+        self.reason: str | None = None
+        self.trips = 0
+
+    def trip(self, reason: str) -> bool:
+        """Latch; True if it was not latched before."""
+        if self.latched:
+            return False
+        self.latched, self.reason = True, reason
+        self.trips += 1
+        return True
+
+    def release(self) -> None:
+        self.latched, self.reason = False, None
+
+
+@dataclass(frozen=True)
+class Status:
+    name: str
+    level: int
+    message: str
+    values: dict  # key -> value, both str
+
+
+@dataclass(frozen=True)
+class Assessment:
+    statuses: tuple  # of Status, in STATUS_NAMES order
+    safe: bool  # no ERROR or STALE, interlock not latched
+    tripped: bool  # the interlock latched during this assessment
+
+    @property
+    def levels(self) -> tuple:
+        return tuple(status.level for status in self.statuses)
+
+
+def _number(value: float | None, digits: int = 6) -> str:
+    return '' if value is None else f'{value:.{digits}g}'
+
+
+def _time(value: float | None) -> str:
+    return '' if value is None else f'{value:.6f}'
+
+
+class SafetyMonitor:
+    def __init__(self, config: MonitorConfig):
+        self.config = config
+        self.interlock = Interlock()
+        self.state: RigState | None = None
+        self.r_y: float | None = None
+        self.received = dict.fromkeys(STREAMS)  # stream -> steady time of its last message
+        self.first_received: float | None = None  # steady time of the first message of any stream
+        self.command = None  # (topic, value) last seen; None: the parameters' brake_torque
+        self.last_forecast: Forecast | None = None
+        self._forecast_due = False
+
+    def config_problem(self, config: MonitorConfig) -> str | None:
+        """Why the monitor refuses to switch to `config` now, or None."""
+        if config.interlock == 'none' and self.interlock.latched:
+            # Otherwise turning the interlock off would bypass ~/reset.
+            return (f'interlock is latched ({self.interlock.reason}): call ~/reset before '
+                    'setting interlock to none')
+        return None
+
+    def set_config(self, config: MonitorConfig) -> None:
+        problem = self.config_problem(config)
+        if problem:
+            raise ValueError(problem)
+        self.config = config
+        self._forecast_due = self.state is not None
+
+    # -- inputs ------------------------------------------------------------
+    def on_joint_state(self, now: float, state: RigState) -> bool:
+        """Take a joint_states sample. True if sim time went backwards: the rig
+        was reset, which puts it back on the parameters' brake_torque law."""
+        restarted = self.state is not None and state.t < self.state.t
+        if restarted:
+            self.command = None
+            self.last_forecast = None
+        self.state = state
+        self._received('joint_states', now)
+        self._forecast_due = True
+        return restarted
+
+    def on_reaction(self, now: float, r_y: float) -> None:
+        self.r_y = r_y
+        self._received('reaction_wrench', now)
+
+    def _received(self, stream: str, now: float) -> None:
+        self.received[stream] = now
+        if self.first_received is None:
+            self.first_received = now
+
+    def on_command(self, topic: str, value: float) -> bool:
+        """Remember a command for the forecast; False if the rig would refuse it
+        (not finite, or a torque above max_brake_torque) and so it is ignored."""
+        if topic not in COMMAND_TOPICS:
+            raise ValueError(f'unknown command topic {topic!r}')
+        if not math.isfinite(value) or (topic == 'brake_torque'
+                                        and abs(value) > self.config.max_brake_torque):
+            return False
+        self.command = (topic, float(value))
+        self._forecast_due = True
+        return True
+
+    def update_forecast(self) -> Forecast | None:
+        """Re-run the forecast if the state or the command changed since the last."""
+        if self._forecast_due and self.state is not None and self.config.forecast_horizon > 0.0:
+            self.last_forecast = forecast(self.config, self.state, self.command)
+        elif self.config.forecast_horizon == 0.0:
+            self.last_forecast = None
+        self._forecast_due = False
+        return self.last_forecast
+
+    # -- outputs -------------------------------------------------------------
+    def ages(self, now: float) -> dict:
+        """stream -> s since its last message, None if it never arrived."""
+        return {stream: None if at is None else now - at for stream, at in self.received.items()}
+
+    def silences(self, now: float) -> dict:
+        """stream -> s it has been silent: since its last message, or for one
+        that never arrived, since the first message of any (the rig's two
+        streams start a few ms apart). All None before any data."""
+        if self.first_received is None:
+            return dict.fromkeys(STREAMS)
+        return {stream: now - (at if at is not None else self.first_received)
+                for stream, at in self.received.items()}
+
+    def latch_condition(self, now: float) -> str | None:
+        """Why the interlock must hold, or None: an ERROR, or data that stopped.
+        Before any data has arrived there is nothing to protect yet (the rig may
+        not be running), so silence then does not count."""
+        config = self.config
+        if self.state is not None and position_level(
+                self.state.x, config.rig.half_length, config.warn_fraction) == ERROR:
+            return f'bead position ERROR: |x| = {abs(self.state.x):g} m >= L'
+        if self.r_y is not None and reaction_level(
+                self.r_y, config.ry_limit, config.warn_fraction) == ERROR:
+            return f'reaction ERROR: |R_y| = {abs(self.r_y):g} N > {config.ry_limit:g} N'
+        silences = self.silences(now)
+        if self.first_received is not None and freshness_level(
+                silences.values(), config.stale_timeout) == STALE:
+            silent = ' or '.join(stream for stream, silence in silences.items()
+                                 if silence > config.stale_timeout)
+            return f'data STALE: no {silent} for more than {config.stale_timeout:g} s'
+        return None
+
+    def assess(self, now: float) -> Assessment:
+        """Rate everything now, and trip the interlock if it must hold."""
+        reason = self.latch_condition(now)
+        tripped = bool(reason) and self.config.interlock == 'brake' and self.interlock.trip(reason)
+        statuses = (self._position_status(), self._reaction_status(),
+                    self._freshness_status(now), self._forecast_status())
+        safe = not self.interlock.latched and all(s.level in (OK, WARN) for s in statuses)
+        return Assessment(statuses, safe, tripped)
+
+    def reset_interlock(self, now: float) -> tuple[bool, str]:
+        """Release the interlock; it re-latches at once if its condition holds.
+        Returns (released, message)."""
+        if self.config.interlock == 'none':
+            return True, 'interlock is none: nothing to release'
+        was_latched = self.interlock.latched
+        self.interlock.release()
+        reason = self.latch_condition(now)
+        if reason:
+            self.interlock.trip(reason)
+            return False, f're-latched at once: {reason}'
+        return True, 'interlock released' if was_latched else 'interlock was not latched'
+
+    # -- statuses ------------------------------------------------------------------
+    def _position_status(self) -> Status:
+        config, state = self.config, self.state
+        length = config.rig.half_length
+        values = {'half_length': _number(length), 'warn_at': _number(config.warn_fraction * length)}
+        if state is None:
+            return Status(STATUS_NAMES[0], STALE, 'no joint_states yet', values)
+        level = position_level(state.x, length, config.warn_fraction)
+        values.update(x=_number(state.x, 9), abs_x_over_L=_number(abs(state.x) / length),
+                      xdot=_number(state.xdot), sim_time=_time(state.t))
+        message = {OK: 'inside', WARN: 'near the end stop', ERROR: 'on the end stop'}[level]
+        return Status(STATUS_NAMES[0], level, f'{message}: x = {state.x:+.4f} m', values)
+
+    def _reaction_status(self) -> Status:
+        config = self.config
+        values = {'ry_limit': _number(config.ry_limit),
+                  'warn_at': _number(config.warn_fraction * config.ry_limit)}
+        if self.r_y is None:
+            return Status(STATUS_NAMES[1], STALE, 'no reaction_wrench yet', values)
+        level = reaction_level(self.r_y, config.ry_limit, config.warn_fraction)
+        values['R_y'] = _number(self.r_y)
+        message = {OK: 'below the limit', WARN: 'near the limit', ERROR: 'above the limit'}[level]
+        return Status(STATUS_NAMES[1], level, f'{message}: R_y = {self.r_y:+.3f} N', values)
+
+    def _freshness_status(self, now: float) -> Status:
+        timeout = self.config.stale_timeout
+        ages, silences = self.ages(now), self.silences(now)
+        values = {f'age_{stream}': _number(age, 3) for stream, age in ages.items()}
+        values['stale_timeout'] = _number(timeout)
+        values['sim_time'] = _time(self.state.t if self.state else None)
+        level = freshness_level(silences.values(), timeout)
+        if self.first_received is None:
+            message = 'no data yet'
+        elif level == STALE:
+            message = 'silent: ' + ', '.join(
+                f'{stream} for {silence:.2f} s' + (' (never arrived)' if ages[stream] is None
+                                                   else '')
+                for stream, silence in silences.items() if silence > timeout)
+        else:
+            message = 'fresh'
+        return Status(STATUS_NAMES[2], level, message, values)
+
+    def _forecast_status(self) -> Status:
+        config, interlock, result = self.config, self.interlock, self.last_forecast
+        values = {'interlock': config.interlock,
+                  'interlock_latched': 'true' if interlock.latched else 'false',
+                  'latch_reason': interlock.reason or '',
+                  'trips': str(interlock.trips),
+                  'brake_torque_on_trip': _number(config.max_brake_torque),
+                  'forecast_horizon': _number(config.forecast_horizon),
+                  'forecast_from_sim_time': _time(result.t_from if result else None),
+                  'assumed_command': result.law if result else '',
+                  'time_to_limit': _time(result.time_to_limit if result else None),
+                  'predicted_limit_sim_time': _time(result.crossing_time if result else None),
+                  'predicted_limit': (result.limit or '') if result else ''}
+        if result is None:
+            level = OK if config.forecast_horizon == 0.0 else STALE
+            message = 'forecast off' if level == OK else 'no state to forecast from yet'
+        elif result.limit:
+            level = WARN
+            message = (f'{result.limit} limit predicted in {result.time_to_limit:.3f} s '
+                       f'under {result.law}')
+        else:
+            level = OK
+            message = f'no limit within {config.forecast_horizon:g} s under {result.law}'
+        if interlock.latched:
+            level, message = ERROR, f'interlock latched ({interlock.reason}); {message}'
+        return Status(STATUS_NAMES[3], level, message, values)

@@ -1,0 +1,426 @@
+"""The safety monitor node `blade_monitor` over real rclpy.
+
+The monitor and the simulator each run in a process of their own, started as
+`ros2 run` would (`python -m blade_osc.<module> --ros-args ...`). A probe node
+in this process collects /diagnostics, ~/safe and joint_states, publishes
+commands, calls services and sets parameters; it is spun from the test thread
+while a wait polls its predicate against a deadline (no fixed sleeps).
+
+The sim runs transient IV (omega rising, the bead reaches the end stop at
+t = 1.1254 s) at real_time_factor 0.5, so that 1 s of sim time is 2 s of wall
+time: long enough for the timing to mean something on a loaded machine, short
+enough for the whole file to take ~20 s. DDS stays on loopback: conftest has
+set the environment before this module imports rclpy (checked below), the
+child processes inherit it, and assert_loopback_only checks their sockets.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import conftest
+
+# The hard rule: nothing in this process may start DDS without the loopback set-up.
+assert os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') == str(conftest.LOOPBACK_PROFILE)
+assert os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'SYSTEM_DEFAULT'
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rcl_interfaces.srv import DescribeParameters, SetParameters  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Bool, Float64  # noqa: E402
+from std_srvs.srv import SetBool, Trigger  # noqa: E402
+
+from blade_osc.safety import ERROR, OK, STALE, STATUS_NAMES, WARN  # noqa: E402
+
+REPO = conftest.REPO
+RIG_YAML = 'config/rig.yaml'
+SCENARIO_YAML = 'config/scenarios/transient_iv.yaml'
+POSITION, REACTION, FRESHNESS, FORECAST = STATUS_NAMES
+REAL_TIME_FACTOR = 0.5
+MAX_BRAKE_TORQUE = 10.0  # N*m, config/rig.yaml
+SHAFT_INERTIA = 1.0  # kg*m^2
+STALE_TIMEOUT = 0.5  # s
+STARTUP_TIMEOUT = 60.0  # s: importing rclpy and scipy on a loaded machine
+TIMEOUT = 15.0  # s: any other wait
+SAFE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def level_of(value) -> int:
+    return value if isinstance(value, int) else ord(value)  # byte fields come as bytes
+
+
+def stamp_s(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+# --------------------------------------------------------------------------
+# Processes
+
+class Process:
+    """A node in a child process; output goes to a file, shown when a test fails."""
+
+    def __init__(self, tmp_path: Path, name: str, module: str, *ros_args: str):
+        self.log_path = tmp_path / f'{name}.log'
+        self.name = name
+        with open(self.log_path, 'wb') as log:
+            self.popen = subprocess.Popen([sys.executable, '-m', module, '--ros-args', *ros_args],
+                                          cwd=REPO, stdin=subprocess.DEVNULL, stdout=log,
+                                          stderr=subprocess.STDOUT)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def log(self) -> str:
+        return f'--- {self.name} ---\n' + self.log_path.read_text(errors='replace')[-4000:]
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGKILL if it does not exit in time; the exit code."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(timeout=timeout)
+        return self.popen.returncode
+
+
+def start_monitor(tmp_path, *extra) -> Process:
+    return Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML,
+                   '--params-file', SCENARIO_YAML, *extra)
+
+
+def start_sim(tmp_path) -> Process:
+    # Paused, so that the run starts once everybody is connected; no duration
+    # (the scenario's 10 s), as the sim's pause at `duration` would go STALE.
+    return Process(tmp_path, 'sim', 'blade_osc.sim_node', '--params-file', RIG_YAML,
+                   '--params-file', SCENARIO_YAML, '-p', f'real_time_factor:={REAL_TIME_FACTOR}',
+                   '-p', 'start_paused:=true', '-p', 'duration:=0.0')
+
+
+# --------------------------------------------------------------------------
+# The probe
+
+class Probe:
+    def __init__(self):
+        self.context = Context()
+        # No signal handlers: Ctrl-C must still reach pytest.
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('blade_monitor_test_probe', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.monitor_diags = []  # (recv, {status name: (level, message, values)})
+        self.sim_values = {}  # the sim's last diagnostics values
+        self.safe = []  # (recv, bool)
+        self.joints = []  # (recv, sim time, omega, x, shaft torque J_z*omega_dot)
+        self.clients = {}  # service name -> client
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, deep)
+        self.node.create_subscription(JointState, '/joint_states', self._on_joint, deep)
+        self.omega_pub = self.node.create_publisher(Float64, '/omega_cmd', 10)
+        self.subscribe_safe(self.safe)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=5)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+    def subscribe_safe(self, into: list):
+        return self.node.create_subscription(
+            Bool, '/blade_monitor/safe', lambda msg: into.append((time.monotonic(), msg.data)),
+            SAFE_QOS)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        statuses = {}
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if status.name == 'blade_sim: simulator':
+                self.sim_values = values
+            elif status.name.startswith('blade_monitor'):
+                assert status.hardware_id == 'blade_rig', status
+                statuses[status.name] = (level_of(status.level), status.message, values)
+        if statuses:
+            assert sorted(statuses) == sorted(STATUS_NAMES), statuses
+            self.monitor_diags.append((time.monotonic(), statuses))
+
+    def _on_joint(self, msg: JointState) -> None:
+        self.joints.append((time.monotonic(), stamp_s(msg.header.stamp), msg.velocity[0],
+                            msg.position[1], msg.effort[0]))
+
+    # -- waiting -----------------------------------------------------------
+    def wait_for(self, predicate, what: str, timeout: float = TIMEOUT, processes=()):
+        """Spin until predicate() is truthy; return its value."""
+        deadline = time.monotonic() + timeout
+        while True:
+            value = predicate()
+            if value:
+                return value
+            for process in processes:
+                assert process.popen.poll() is None, f'{process.name} exited\n{process.log()}'
+            if time.monotonic() > deadline:
+                logs = '\n'.join(process.log() for process in processes)
+                raise AssertionError(f'timed out after {timeout:g} s waiting for {what}\n{logs}')
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def call(self, srv_type, name: str, request, processes=()):
+        # One client per service, kept: a fresh client's first request can be
+        # answered before the server has matched its reply reader, and be lost.
+        client = self.clients.get(name)
+        if client is None:
+            client = self.clients[name] = self.node.create_client(srv_type, name)
+        self.wait_for(client.service_is_ready, f'service {name}', STARTUP_TIMEOUT, processes)
+        future = client.call_async(request)
+        self.executor.spin_until_future_complete(future, timeout_sec=TIMEOUT)
+        assert future.done(), f'{name}: no response within {TIMEOUT:g} s'
+        return future.result()
+
+    def set_parameter(self, name: str, value, processes=()):
+        request = SetParameters.Request(parameters=[Parameter(name, value=value)
+                                                    .to_parameter_msg()])
+        return self.call(SetParameters, '/blade_monitor/set_parameters', request,
+                         processes).results[0]
+
+    # -- reading -------------------------------------------------------------
+    def last(self, name: str):
+        """(level, message, values) of the monitor's last status `name`."""
+        return self.monitor_diags[-1][1][name] if self.monitor_diags else (None, '', {})
+
+    def timeline(self) -> str:
+        """The monitor's diagnostics as received, one line each, for a failure report."""
+        return '\n'.join(f'{at:.3f} ' + ' | '.join(f'{level} {message}' for level, message, _
+                                                   in statuses.values())
+                         for at, statuses in self.monitor_diags)
+
+    def diags_since(self, recv: float):
+        return [(at, statuses) for at, statuses in self.monitor_diags if at >= recv]
+
+
+@pytest.fixture
+def probe():
+    probe = Probe()
+    try:
+        yield probe
+    finally:
+        probe.close()
+
+
+def assert_alone_on_the_domain(probe, nodes=('blade_monitor', 'blade_sim')) -> None:
+    """Fail clearly if nodes of another test session share our ROS_DOMAIN_ID
+    (conftest picks one of 100 at random): their sim's samples and service
+    calls (a service request reaches every server of that name) would
+    otherwise show up here as baffling timing failures."""
+    expected = {*nodes, probe.node.get_name()}
+
+    def names():
+        return sorted(name for name, _ in probe.node.get_node_names_and_namespaces())
+    # Node names are discovered a little after the topics: wait for ours first.
+    probe.wait_for(lambda: expected <= set(names()), f'nodes {sorted(expected)} in the graph')
+    sims = 1 if 'blade_sim' in nodes else 0
+    assert names() == sorted(expected) and probe.node.count_publishers('/joint_states') == sims, (
+        f'ROS_DOMAIN_ID {os.environ["ROS_DOMAIN_ID"]} is shared with other nodes: {names()}; '
+        'rerun (a new session picks another domain)')
+
+
+def first(items, predicate):
+    return next((item for item in items if predicate(item)), None)
+
+
+def since_reset(joints):
+    """The samples after the last time sim time went back (a ~/reset of the sim)."""
+    start = max((i for i in range(1, len(joints)) if joints[i][1] < joints[i - 1][1]), default=None)
+    return [] if start is None else joints[start:]
+
+
+# --------------------------------------------------------------------------
+
+def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
+    monitor, sim = start_monitor(tmp_path), start_sim(tmp_path)
+    both = (monitor, sim)
+    try:
+        # -- everybody connected while the sim is paused at t = 0
+        probe.wait_for(lambda: probe.monitor_diags and probe.safe, "the monitor's diagnostics "
+                       'and ~/safe', STARTUP_TIMEOUT, both)
+        assert probe.safe[-1][1] is False  # no data yet: not safe, but nothing latched
+        assert probe.last(FRESHNESS)[:2] == (STALE, 'no data yet')
+        assert probe.last(FORECAST)[2]['interlock_latched'] == 'false'
+        probe.wait_for(lambda: (probe.node.count_publishers('/joint_states') >= 1
+                                and probe.node.count_subscribers('/joint_states') >= 2
+                                and probe.node.count_subscribers('/brake_torque') >= 2),
+                       'sim and monitor connected', STARTUP_TIMEOUT, both)
+        sockets = conftest.assert_loopback_only([monitor.pid, sim.pid])
+        assert {s.pid for s in sockets} >= {monitor.pid, sim.pid}, sockets
+        assert_alone_on_the_domain(probe)
+
+        # -- run: OK, then WARN, then ERROR, and the interlock latches
+        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both).success
+        run_start = time.monotonic()
+        probe.wait_for(lambda: probe.last(POSITION)[0] == ERROR, 'position ERROR', TIMEOUT, both)
+        run = probe.diags_since(run_start)
+        # STALE: a 1 Hz publication may fall before the first sample arrives.
+        levels = [statuses[POSITION][0] for _, statuses in run if statuses[POSITION][0] != STALE]
+        changes = [level for i, level in enumerate(levels) if i == 0 or level != levels[i - 1]]
+        assert changes[:3] == [OK, WARN, ERROR], changes
+        probe.wait_for(lambda: probe.safe[-1][1] is False and probe.sim_values.get('t_end_stop'),
+                       'not safe, and the sim reporting its end-stop time', TIMEOUT, both)
+        t_cross = float(probe.sim_values['t_end_stop'])
+        assert t_cross == pytest.approx(1.1254, abs=1e-3)
+        interlock = probe.last(FORECAST)
+        assert interlock[0] == ERROR and interlock[2]['interlock_latched'] == 'true', interlock
+        assert 'bead position ERROR' in interlock[2]['latch_reason']
+
+        # -- the forecast warned first, early and accurately
+        position_warn_at = first(run, lambda d: d[1][POSITION][0] >= WARN)[0]
+        warned = first(run, lambda d: d[1][FORECAST][0] == WARN)
+        assert warned is not None and warned[0] < position_warn_at, 'no forecast before WARN'
+        forecasts = [statuses[FORECAST][2] for at, statuses in run
+                     if at < position_warn_at and statuses[FORECAST][0] == WARN]
+        for values in forecasts:
+            assert float(values['predicted_limit_sim_time']) == pytest.approx(t_cross, abs=0.05)
+            assert values['predicted_limit'] == 'position'
+        earliest = float(forecasts[0]['forecast_from_sim_time'])
+        print(f'forecast: first warning from the state at t = {earliest:.3f} s, '
+              f'predicted {forecasts[0]["predicted_limit_sim_time"]} s, crossing {t_cross:.6f} s')
+        assert t_cross - earliest > 0.5, 'the forecast warned too late to be of use'
+
+        # -- the sim's shaft falls under the maximum brake
+        def braking():
+            return [j for j in probe.joints if j[1] > t_cross and j[2] > 0.0
+                    and j[4] == pytest.approx(-MAX_BRAKE_TORQUE, rel=1e-9)]
+        probe.wait_for(lambda: len(braking()) >= 3, 'braking joint_states', TIMEOUT, both)
+        (_, t1, omega1, _, _), *_, (_, t2, omega2, _, _) = braking()
+        assert (omega2 - omega1) / (t2 - t1) == pytest.approx(-MAX_BRAKE_TORQUE / SHAFT_INERTIA,
+                                                              rel=1e-6)
+        latency = braking()[0][1] - t_cross
+        print(f'brake: first braking sample {latency * 1e3:.0f} ms of sim time after the crossing')
+        assert latency < 0.25, 'the brake came late'
+        probe.wait_for(lambda: probe.joints[-1][2] == 0.0, 'the shaft stopped', TIMEOUT, both)
+
+        # -- while latched: a controller cannot spin the shaft up, nor switch the interlock off
+        result = probe.set_parameter('interlock', 'none', both)
+        assert not result.successful and '~/reset' in result.reason, result
+        command_sent = time.monotonic()
+        probe.omega_pub.publish(Float64(data=8.0))
+        probe.wait_for(lambda: probe.joints[-1][0] > command_sent + 1.0, '1 s of joint_states',
+                       TIMEOUT, both)
+        after = [j for j in probe.joints if j[0] > command_sent]
+        assert max(j[2] for j in after) < 0.5, 'omega_cmd overrode the interlock'
+        probe.wait_for(lambda: probe.joints[-1][2] == 0.0, 'the shaft held at rest', TIMEOUT, both)
+
+        # -- ~/reset while the bead sits on the end stop: re-latched at once
+        response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both)
+        assert not response.success and response.message.startswith('re-latched at once'), \
+            response
+        assert 'bead position ERROR' in response.message
+
+        # -- reset the sim: the bead is back inside, still braked; then ~/reset releases
+        assert probe.call(Trigger, '/blade_sim/reset', Trigger.Request(), both).success
+        probe.wait_for(lambda: [j for j in since_reset(probe.joints) if j[2] == 0.0],
+                       'the shaft braked to rest after the sim reset', TIMEOUT, both)
+        probe.wait_for(lambda: probe.last(POSITION)[0] == OK and probe.last(FORECAST)[2].get(
+            'predicted_limit') == '', 'position OK and no limit forecast', TIMEOUT, both)
+        assert max(abs(j[3]) for j in since_reset(probe.joints)) < 0.9
+        response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both)
+        assert response.success and response.message == 'interlock released', response
+        probe.wait_for(lambda: probe.safe[-1][1] is True, '~/safe true', TIMEOUT, both)
+
+        # -- ~/safe is transient local: a late subscriber gets the current value
+        late = []
+        probe.subscribe_safe(late)
+        probe.wait_for(lambda: late, 'the late subscriber served', TIMEOUT, both)
+        assert late == [(late[0][0], True)]
+
+        # -- the sim dies: STALE within 2 stale_timeouts, and the interlock latches
+        sockets = conftest.assert_loopback_only([monitor.pid, sim.pid])
+        assert {s.pid for s in sockets} >= {monitor.pid, sim.pid}, sockets
+        sim.popen.kill()
+        killed = time.monotonic()
+        probe.wait_for(lambda: probe.last(FRESHNESS)[0] == STALE, 'STALE', TIMEOUT, (monitor,))
+        stale_after = probe.diags_since(killed)
+        delay = first(stale_after, lambda d: d[1][FRESHNESS][0] == STALE)[0] - killed
+        print(f'stale: reported {delay * 1e3:.0f} ms after SIGKILL of the sim')
+        assert delay < 2 * STALE_TIMEOUT
+        probe.wait_for(lambda: probe.last(FORECAST)[2]['interlock_latched'] == 'true'
+                       and probe.safe[-1][1] is False, 'latched and not safe', TIMEOUT, (monitor,))
+        assert 'data STALE' in probe.last(FORECAST)[2]['latch_reason']
+        assert monitor.stop() == 0, monitor.log()  # a clean exit on SIGINT
+    finally:
+        for process in both:
+            process.stop()
+        # Shown by pytest only if the test failed.
+        print('\n'.join(process.log() for process in both))
+        print(probe.timeline())
+
+
+def test_parameters_descriptors_and_initial_safe(probe, tmp_path):
+    monitor = start_monitor(tmp_path)
+    try:
+        probe.wait_for(lambda: probe.monitor_diags, "the monitor's diagnostics",
+                       STARTUP_TIMEOUT, (monitor,))
+        # Transient local: this subscription is served the value published at start.
+        probe.wait_for(lambda: probe.safe, '~/safe', TIMEOUT, (monitor,))
+        assert [value for _, value in probe.safe] == [False]
+
+        refusals = {  # name: (value, words the reason must contain)
+            'warn_fraction': (1.5, ['warn_fraction']),  # out of its declared range
+            'interlock': ('maybe', ['interlock', 'none, brake']),
+            'x0': (1.5, ['x0', 'half_length']),  # a rig-field cross check
+            'half_length': (2.0, ['half_length', 'read-only']),
+            'ry_limit': ('high', ['DOUBLE']),  # a string for a double (rclpy's reason)
+        }
+        for name, (value, words) in refusals.items():
+            result = probe.set_parameter(name, value, (monitor,))
+            assert not result.successful, (name, value)
+            for word in words:
+                assert word in result.reason, (name, result.reason)
+
+        accepted = time.monotonic()
+        assert probe.set_parameter('ry_limit', 8.0, (monitor,)).successful
+        probe.wait_for(lambda: [d for at, d in probe.diags_since(accepted)
+                                if d[REACTION][2]['ry_limit'] == '8'],
+                       'diagnostics with the new ry_limit', TIMEOUT, (monitor,))
+
+        request = DescribeParameters.Request(names=['ry_limit', 'interlock', 'half_length'])
+        ry_limit, interlock, half_length = probe.call(
+            DescribeParameters, '/blade_monitor/describe_parameters', request,
+            (monitor,)).descriptors
+        assert 'N' in ry_limit.description and ry_limit.floating_point_range
+        assert 'brake' in interlock.additional_constraints
+        assert half_length.read_only and 'm' in half_length.description
+
+        sockets = conftest.assert_loopback_only([monitor.pid])
+        assert sockets, 'the monitor has no DDS sockets'
+        assert_alone_on_the_domain(probe, ['blade_monitor'])
+    finally:
+        monitor.stop()
+
+
+def test_bad_parameter_files_refuse_start(tmp_path):
+    typo = tmp_path / 'typo.yaml'
+    typo.write_text('/**:\n  ros__parameters:\n    ry_limt: 8.0\n')
+    integer = tmp_path / 'integer.yaml'
+    integer.write_text('/**:\n  ros__parameters:\n    ry_limit: 8\n')
+    runs = {path: Process(tmp_path, path.stem, 'blade_osc.monitor_node', '--params-file',
+                          str(path)) for path in (typo, integer)}
+    try:
+        for path, process in runs.items():
+            assert process.popen.wait(timeout=STARTUP_TIMEOUT) == 2, process.log()
+        assert 'unknown parameter(s) ry_limt' in runs[typo].log()
+        assert 'ry_limit: wrong type' in runs[integer].log()
+    finally:
+        for process in runs.values():
+            process.stop()

@@ -1,0 +1,303 @@
+"""The safety monitor's logic (blade_osc.safety), without ROS.
+
+Forecasts are checked against simulate(), the core's batch integrator at
+dt = 1 ms with its own exit location, so the two share only the equations.
+"""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from blade_osc import load_scenario, RigParams
+from blade_osc.omega_law import setpoint_law, torque_law
+from blade_osc.safety import (ERROR, OK, STALE, STATUS_NAMES, WARN, MonitorConfig, RigState,
+                              SafetyMonitor, forecast, freshness_level, OWN_PARAMETERS,
+                              parameter_problem, position_level, reaction_level)
+from blade_osc.scenarios import config_dir, read_ros_parameters
+from blade_osc.simulate import simulate
+
+IV = load_scenario('transient_iv').params  # omega rising; the bead leaves the rod at ~1.1254 s
+T_EXIT_IV = simulate(IV, 3.0).t_exit
+
+
+def start_state(params: RigParams, t: float = 0.0) -> RigState:
+    return RigState(t, 0.0, params.x0, params.v0, params.z0, params.zdot0, params.omega0)
+
+
+def state_of(trajectory, i: int) -> RigState:
+    tr = trajectory
+    return RigState(float(tr.t[i]), float(tr.theta[i]), float(tr.x[i]), float(tr.xdot[i]),
+                    float(tr.z[i]), float(tr.zdot[i]), float(tr.omega[i]))
+
+
+# -- levels ---------------------------------------------------------------------
+
+@pytest.mark.parametrize('x, level', [(0.0, OK), (0.899, OK), (-0.899, OK), (0.9, WARN),
+                                      (-0.95, WARN), (0.99999, WARN), (1.0, ERROR),
+                                      (-1.0, ERROR), (1.5, ERROR)])
+def test_position_level(x, level):
+    assert position_level(x, 1.0, 0.9) == level
+
+
+@pytest.mark.parametrize('r_y, level', [(0.0, OK), (-8.99, OK), (9.0, WARN), (-10.0, WARN),
+                                        (10.0001, ERROR), (-11.0, ERROR), (math.nan, ERROR),
+                                        (math.inf, ERROR)])
+def test_reaction_level(r_y, level):
+    assert reaction_level(r_y, 10.0, 0.9) == level
+
+
+def test_freshness_level():
+    assert freshness_level([0.1, 0.49], 0.5) == OK
+    assert freshness_level([0.1, 0.51], 0.5) == STALE
+    assert freshness_level([None, None], 0.5) == STALE
+
+
+# -- configuration ------------------------------------------------------------------
+
+def test_defaults_match_config_rig_yaml():
+    """The dataclass defaults are the file's, so scripts and tests see the same rig."""
+    values = read_ros_parameters(config_dir() / 'rig.yaml', node_name='blade_monitor')
+    config = MonitorConfig()
+    for name, (default, *_rest) in OWN_PARAMETERS.items():
+        assert values[name] == default == getattr(config, name), name
+    assert MonitorConfig.from_values(
+        {k: v for k, v in values.items() if k in OWN_PARAMETERS or k in vars(RigParams())}
+    ) == config.replace(**{k: values[k] for k in vars(RigParams())})
+
+
+@pytest.mark.parametrize('changes, words', [
+    ({'warn_fraction': 1.5}, ['warn_fraction', '[0.01, 1]']),
+    ({'warn_fraction': 0.0}, ['warn_fraction']),
+    ({'ry_limit': -1.0}, ['ry_limit', 'N']),
+    ({'ry_limit': math.nan}, ['ry_limit', 'finite']),
+    ({'stale_timeout': True}, ['stale_timeout', 'real number']),
+    ({'interlock': 'maybe'}, ['interlock', 'none, brake']),
+    ({'forecast_horizon': 100.0}, ['forecast_horizon']),
+    ({'max_brake_torque': 0.0}, ['max_brake_torque']),
+    ({'x0': 1.5}, ['x0', 'half_length']),
+    ({'mass': 'heavy'}, ['mass']),
+    ({'bogus_gain': 1.0}, ['bogus_gain']),
+])
+def test_bad_configuration_refused_with_reason(changes, words):
+    with pytest.raises(ValueError) as error:
+        MonitorConfig().replace(**changes)
+    for word in words:
+        assert word in str(error.value)
+
+
+def test_replace_routes_rig_fields_and_keeps_the_rest():
+    config = MonitorConfig().replace(damping=0.5, ry_limit=8, interlock='none')
+    assert config.rig.damping == 0.5 and config.rig.k2 == RigParams().k2
+    assert config.ry_limit == 8.0 and isinstance(config.ry_limit, float)
+    assert config.interlock == 'none'
+    assert parameter_problem('ry_limit', 8.0) is None
+    assert 'unknown' in parameter_problem('bogus', 1.0)
+
+
+# -- forecast ------------------------------------------------------------------------
+
+def test_forecast_predicts_the_exit_of_transient_iv_from_the_start():
+    result = forecast(MonitorConfig(rig=IV), start_state(IV))
+    assert result.limit == 'position'
+    assert result.time_to_limit == pytest.approx(T_EXIT_IV, abs=1e-6)
+    assert result.law == 'brake_torque -0.3 N*m'  # the parameters' torque: no command yet
+
+
+def test_forecast_from_a_later_state_at_a_later_sim_time():
+    """Started mid-run (and with sim time offset by 100 s, as after a long run),
+    the forecast finds the same exit."""
+    trajectory = simulate(IV, 3.0)
+    i = int(np.searchsorted(trajectory.t, 0.6))
+    state = state_of(trajectory, i)._replace(t=100.0 + float(trajectory.t[i]))
+    result = forecast(MonitorConfig(rig=IV), state, ('brake_torque', IV.brake_torque))
+    assert result.crossing_time == pytest.approx(100.0 + T_EXIT_IV, abs=1e-6)
+
+
+def test_forecast_under_the_maximum_brake_sees_no_crossing():
+    config = MonitorConfig(rig=IV)
+    result = forecast(config, start_state(IV), ('brake_torque', config.max_brake_torque))
+    assert result.limit is None and result.time_to_limit is None
+    assert result.steps == 400  # the whole 2 s horizon at 5 ms
+
+
+def test_forecast_of_an_omega_command():
+    config = MonitorConfig(rig=IV, max_angular_accel=2.0, ry_limit=1e6)  # position only
+    omega_law = setpoint_law(IV.omega0, 5.0, 2.0)
+    expected = simulate(IV, 3.0, omega_law=omega_law).t_exit
+    result = forecast(config, start_state(IV), ('omega_cmd', 5.0))
+    assert result.limit == 'position' and result.law == 'omega_cmd 5 rad/s'
+    assert result.time_to_limit == pytest.approx(expected, abs=1e-6)
+    assert expected < T_EXIT_IV  # spinning up faster throws the bead out sooner
+
+
+def test_forecast_of_the_reaction_limit():
+    """|R_y| passes 6 N before the bead reaches the end: the forecast names it
+    and its time lies in the 1 ms sample interval where simulate() sees it."""
+    config = MonitorConfig(rig=IV, ry_limit=6.0)
+    result = forecast(config, start_state(IV))
+    trajectory = simulate(IV, 3.0)
+    i = int(np.argmax(np.abs(trajectory.R_y) > 6.0))
+    assert i > 0 and result.limit == 'reaction'
+    assert trajectory.t[i - 1] - 1e-9 <= result.time_to_limit <= trajectory.t[i] + 1e-9
+
+
+def test_forecast_horizon_and_a_state_already_at_the_limit():
+    short = MonitorConfig(rig=IV, forecast_horizon=1.0)
+    assert forecast(short, start_state(IV)).limit is None  # the exit is at 1.125 s
+    at_stop = start_state(IV)._replace(x=1.0, xdot=0.0)
+    result = forecast(short, at_stop)
+    assert (result.limit, result.time_to_limit, result.steps) == ('position', 0.0, 0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(x0=st.floats(-0.5, 0.5), v0=st.floats(-2.0, 2.0), torque=st.floats(-3.0, 3.0))
+def test_forecast_agrees_with_simulate(x0, v0, torque):
+    params = IV.replace(x0=x0, v0=v0)
+    law = torque_law(params.omega0, torque, params.shaft_inertia)
+    trajectory = simulate(params, 2.0, omega_law=law)
+    config = MonitorConfig(rig=params, ry_limit=1e6)  # the position limit only
+    result = forecast(config, start_state(params), ('brake_torque', torque))
+    if trajectory.t_exit is None or trajectory.t_exit > 1.99:
+        # Near the end of the horizon the two may disagree on "within".
+        assert result.limit is None or result.time_to_limit > 1.98
+    else:
+        assert result.limit == 'position'
+        assert result.time_to_limit == pytest.approx(trajectory.t_exit, abs=1e-5)
+
+
+# -- the monitor and its interlock ----------------------------------------------------------
+
+def fed(monitor: SafetyMonitor, now: float, x: float = 0.1, r_y: float = 1.0,
+        t: float = 0.0) -> SafetyMonitor:
+    monitor.on_joint_state(now, RigState(t, 0.0, x, 0.0, 0.0, 0.0, 3.0))
+    monitor.on_reaction(now, r_y)
+    return monitor
+
+
+def test_before_any_data_unsafe_but_not_latched():
+    """A monitor started before the rig does not brake a rig that is not there yet."""
+    monitor = SafetyMonitor(MonitorConfig())
+    assessment = monitor.assess(100.0)
+    assert assessment.levels == (STALE, STALE, STALE, STALE)
+    assert not assessment.safe and not assessment.tripped and not monitor.interlock.latched
+    assert [s.name for s in assessment.statuses] == list(STATUS_NAMES)
+    assert assessment.statuses[2].message == 'no data yet'
+
+
+def test_position_error_latches_until_reset_and_reset_relatches_while_it_holds():
+    monitor = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    monitor.update_forecast()
+    assert monitor.assess(0.0).safe
+    assert monitor.assess(0.0).levels[0] == OK
+    fed(monitor, 0.1, x=0.95)
+    assert monitor.assess(0.1).levels[0] == WARN and monitor.assess(0.1).safe
+    fed(monitor, 0.2, x=1.0)
+    first, second = monitor.assess(0.2), monitor.assess(0.2)
+    assert first.tripped and not second.tripped  # the node brakes once on the trip...
+    assert first.levels[0] == ERROR and first.levels[3] == ERROR and not first.safe
+    assert 'bead position ERROR' in monitor.interlock.reason
+    released, message = monitor.reset_interlock(0.2)
+    assert not released and message.startswith('re-latched at once: bead position ERROR')
+    fed(monitor, 0.3, x=0.2)  # back inside: still latched...
+    assessment = monitor.assess(0.3)
+    assert monitor.interlock.latched and not assessment.safe and assessment.levels[0] == OK
+    assert monitor.reset_interlock(0.3) == (True, 'interlock released')  # ...until reset
+    assert monitor.assess(0.3).safe and monitor.interlock.trips == 2  # the re-latch counts
+    assert monitor.reset_interlock(0.3) == (True, 'interlock was not latched')
+
+
+def test_reaction_error_latches():
+    monitor = fed(SafetyMonitor(MonitorConfig()), 0.0, r_y=-10.5)
+    assessment = monitor.assess(0.0)
+    assert assessment.tripped and assessment.levels[1] == ERROR
+    assert 'reaction ERROR' in monitor.interlock.reason
+
+
+def test_silence_is_stale_and_latches():
+    monitor = fed(SafetyMonitor(MonitorConfig(stale_timeout=0.5)), 10.0)
+    assert not monitor.assess(10.5).tripped  # exactly the timeout: not yet
+    assessment = monitor.assess(10.51)
+    assert assessment.tripped and assessment.levels[2] == STALE and not assessment.safe
+    assert 'data STALE' in monitor.interlock.reason
+    values = assessment.statuses[2].values
+    assert float(values['age_joint_states']) == pytest.approx(0.51)
+    released, message = monitor.reset_interlock(10.6)
+    assert not released and 'STALE' in message
+    fed(monitor, 10.7)
+    assert monitor.reset_interlock(10.7)[0]
+
+
+def test_a_stream_that_never_arrives_counts_from_the_first_data():
+    """The two streams start a few ms apart; one that never starts is STALE."""
+    monitor = SafetyMonitor(MonitorConfig(stale_timeout=0.5))
+    monitor.on_joint_state(0.0, RigState(0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 3.0))
+    assert monitor.assess(0.01).levels[2] == OK and not monitor.interlock.latched
+    assessment = monitor.assess(0.6)
+    assert assessment.levels[2] == STALE and assessment.tripped
+    assert 'reaction_wrench for 0.60 s (never arrived)' in assessment.statuses[2].message
+
+
+def test_interlock_none_reports_but_never_latches():
+    monitor = fed(SafetyMonitor(MonitorConfig(interlock='none')), 0.0, x=1.0)
+    assessment = monitor.assess(5.0)
+    assert assessment.levels[0] == ERROR and assessment.levels[2] == STALE
+    assert not assessment.tripped and not monitor.interlock.latched and not assessment.safe
+    assert monitor.reset_interlock(5.0) == (True, 'interlock is none: nothing to release')
+
+
+def test_interlock_cannot_be_turned_off_while_latched():
+    monitor = fed(SafetyMonitor(MonitorConfig()), 0.0, x=1.0)
+    monitor.assess(0.0)
+    off = monitor.config.replace(interlock='none')
+    assert 'call ~/reset' in monitor.config_problem(off)
+    with pytest.raises(ValueError):
+        monitor.set_config(off)
+    monitor.set_config(monitor.config.replace(ry_limit=20.0))  # other changes are fine
+    assert monitor.config.ry_limit == 20.0
+
+
+def test_commands_feed_the_forecast_and_refused_ones_are_ignored():
+    monitor = SafetyMonitor(MonitorConfig(rig=IV))
+    assert monitor.on_command('omega_cmd', 1.0)  # before any state: nothing to forecast from
+    assert monitor.update_forecast() is None
+    monitor.on_joint_state(0.0, start_state(IV))
+    assert monitor.update_forecast().law == 'omega_cmd 1 rad/s'
+    assert monitor.on_command('brake_torque', 10.0)
+    assert monitor.update_forecast().limit is None
+    assert not monitor.on_command('brake_torque', 10.5)  # the rig refuses it: above the max
+    assert not monitor.on_command('omega_cmd', math.nan)
+    assert monitor.command == ('brake_torque', 10.0)
+    assert monitor.on_command('omega_cmd', 4.0)
+    assert monitor.update_forecast().law == 'omega_cmd 4 rad/s'
+    with pytest.raises(ValueError):
+        monitor.on_command('thrust', 1.0)
+
+
+def test_sim_time_going_back_is_a_reset_of_the_rig():
+    """After the rig's ~/reset it runs its parameters' torque again, whatever was commanded."""
+    monitor = SafetyMonitor(MonitorConfig(rig=IV))
+    assert not monitor.on_joint_state(0.0, start_state(IV, t=0.5))
+    monitor.on_command('brake_torque', 10.0)
+    assert monitor.on_joint_state(0.1, start_state(IV, t=0.0))
+    assert monitor.command is None
+    assert monitor.update_forecast().law == 'brake_torque -0.3 N*m'
+
+
+def test_forecast_status_and_values():
+    monitor = fed(SafetyMonitor(MonitorConfig(rig=IV)), 0.0)
+    monitor.on_joint_state(0.0, start_state(IV))
+    assert monitor.assess(0.0).levels[3] == STALE  # no forecast run yet
+    monitor.update_forecast()
+    position, reaction, freshness, prediction = monitor.assess(0.0).statuses
+    assert prediction.level == WARN and 'position limit predicted in 1.125 s' in prediction.message
+    assert float(prediction.values['predicted_limit_sim_time']) == pytest.approx(T_EXIT_IV,
+                                                                                  abs=1e-6)
+    assert prediction.values['interlock_latched'] == 'false'
+    assert {'x', 'abs_x_over_L', 'half_length', 'warn_at'} <= set(position.values)
+    assert {'R_y', 'ry_limit', 'warn_at'} <= set(reaction.values)
+    assert {'age_joint_states', 'age_reaction_wrench', 'stale_timeout'} <= set(freshness.values)
+    monitor.set_config(monitor.config.replace(forecast_horizon=0.0))
+    monitor.update_forecast()
+    assert monitor.assess(0.0).statuses[3].message == 'forecast off'
+    assert monitor.assess(0.0).levels[3] == OK
