@@ -26,26 +26,41 @@ def make_executor(kind: str = 'events'):
     raise ValueError(f'executor {kind!r}: must be "events" or "single"')
 
 
-def spin(executor) -> None:
-    """Spin until shutdown. The EventsExecutor of these wheels busy-loops in
-    spin() without ever firing timers, and in an untimed
+def spin(executor, stop_requested=lambda: False) -> None:
+    """Spin until shutdown or stop_requested(). The EventsExecutor of these
+    wheels busy-loops in spin() without ever firing timers, and in an untimed
     spin_until_future_complete() it misses the shutdown on SIGINT/SIGTERM; a
     timed wait in a loop does neither (measured: ~3 % CPU for a 1 kHz timer)."""
     import rclpy
     import rclpy.task
     never = rclpy.task.Future()
-    while rclpy.ok():
-        executor.spin_until_future_complete(never, timeout_sec=0.25)
+    while rclpy.ok() and not stop_requested():
+        try:
+            executor.spin_until_future_complete(never, timeout_sec=0.25)
+        except Exception:
+            # A callback that raced the shutdown (publishing on a context that
+            # was already shut down) is no error; anything else is.
+            if rclpy.ok():
+                raise
 
 
 def run_node(node_class, args=None, executor: str | None = None) -> int:
     use_loopback_profile()
     import os
+    import signal
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=sys.argv if args is None else args)
+    # SIGINT/SIGTERM only set a flag that the spin loop reads between waits,
+    # so no callback is cut off half-way and nothing publishes on a context
+    # that is already shut down; rclpy's own handler would do both.
+    stop = []
+    rclpy.init(args=sys.argv if args is None else args,
+               signal_handler_options=SignalHandlerOptions.NO)
+    for signal_number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signal_number, lambda *_: stop.append(True))
     try:
         node = node_class()
     except ConfigError as error:
@@ -55,10 +70,11 @@ def run_node(node_class, args=None, executor: str | None = None) -> int:
     spinner = make_executor(executor or os.environ.get('BLADE_OSC_EXECUTOR', 'events'))
     spinner.add_node(node)
     try:
-        spin(spinner)
+        spin(spinner, lambda: bool(stop))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        spinner.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -63,6 +63,7 @@ class Watcher:
         self.worst_level = 0
         self.t_end_stop = ''
         self.sim_message = ''
+        self.frozen = False  # True once the run is over: levels no longer count
         node.create_subscription(JointState, 'joint_states', self._on_joints,
                                  qos_profile_sensor_data)
         node.create_subscription(WrenchStamped, 'reaction_wrench', self._on_wrench,
@@ -80,6 +81,8 @@ class Watcher:
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
+            if self.frozen and not status.name.startswith('blade_sim'):
+                continue
             level = int.from_bytes(status.level, 'little') if isinstance(status.level, bytes) \
                 else int(status.level)
             self.levels[status.name] = level
@@ -159,7 +162,10 @@ def main(argv=None) -> int:
                 print(watcher.status_line(), end='\r' if interactive else '\n', flush=True)
             if args.duration > 0 and watcher.t >= args.duration - 1e-9:
                 break
-        for _ in range(10):  # let the last diagnostics arrive
+        # Let the sim's last diagnostics (t_end_stop) arrive, but keep the
+        # monitor's levels of the run: a paused sim goes STALE by design.
+        watcher.frozen = True
+        for _ in range(10):
             executor.spin_once(timeout_sec=0.05)
     finally:
         for child in children:

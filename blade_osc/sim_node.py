@@ -266,12 +266,14 @@ class SimNode(Node):
         due = self.pacer.steps_due(time.monotonic_ns(), emulator.step_count)
         duration = self._value('duration')
         if duration > 0.0:
-            due = min(due, round(duration * self.integration_rate) - emulator.step_count)
-            if due <= 0:
+            left = round(duration * self.integration_rate) - emulator.step_count
+            # Not `due` <= 0: a wake-up within a step of a resume has nothing due yet.
+            if left <= 0:
                 self.paused = True
                 self.get_logger().info(f'duration reached: paused at t = {emulator.t:.6f} s')
                 self._publish_diagnostics()
                 return
+            due = min(due, left)
         # Integrate up to each publication instant and publish it, so a late
         # wake-up publishes every sample it missed, at its own sim time.
         while due > 0:
