@@ -12,13 +12,16 @@ from __future__ import annotations
 import configparser
 import importlib.util
 import json
+import math
 import os
 import select
 import shutil
+import signal
 import socket
 import subprocess
 import sys
 import textwrap
+import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -183,6 +186,113 @@ def test_imports_from_install_space(colcon_install, tmp_path):
     venv_config = Path(sys.prefix) / 'share' / PACKAGE / 'config'
     assert config in (colcon_install / 'share' / PACKAGE / 'config', venv_config), found
     assert found['scenarios'] == sorted(p.stem for p in (REPO / 'config/scenarios').glob('*.yaml'))
+
+
+def _installed_env(install: Path) -> dict:
+    """The environment `ros2 run` gives an executable of the install space:
+    its site-packages first (the interpreter of the shebang brings the venv's
+    rclpy), its prefix in the ament index, and this session's loopback DDS
+    set-up and domain (inherited from os.environ, see conftest)."""
+    env = dict(os.environ, PYTHONPATH=str(_site_packages(install)),
+               AMENT_PREFIX_PATH=str(install), PYTHONUNBUFFERED='1')
+    assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(conftest.LOOPBACK_PROFILE)
+    return env
+
+
+def _stop(process: subprocess.Popen, timeout: float) -> float:
+    """SIGINT (what Ctrl-C on `ros2 run` sends); SIGKILL if it outlives
+    `timeout`. The seconds it took to exit."""
+    start = time.monotonic()
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait(timeout=30)
+        return math.inf
+    return time.monotonic() - start
+
+
+def test_installed_executables_run_with_ros_args(colcon_install, tmp_path, assert_loopback_only):
+    """lib/blade_osc/sim (and monitor) started as `ros2 run blade_osc sim --ros-args
+    --params-file ...` would start them: the sim publishes joint_states, the
+    monitor its ~/safe, and each exits with 0 within a few seconds of SIGINT."""
+    if importlib.util.find_spec('rclpy') is None:
+        pytest.skip('rclpy is not installed (pip install -r requirements.txt)')
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
+
+    lib = colcon_install / 'lib' / PACKAGE
+    share_config = colcon_install / 'share' / PACKAGE / 'config'
+    # The monitor module is being written in parallel: run it once it is installed.
+    with_monitor = (_site_packages(colcon_install) / PACKAGE / 'monitor_node.py').is_file()
+    env = _installed_env(colcon_install)
+    params = ['--ros-args', '--params-file', str(share_config / 'rig.yaml')]
+    commands = {'sim': [str(lib / 'sim'), *params, '--params-file',
+                        str(share_config / 'scenarios' / 'transient_i.yaml')]}
+    if with_monitor:
+        commands['monitor'] = [str(lib / 'monitor'), *params]
+    for command in commands.values():
+        assert os.access(command[0], os.X_OK), command[0]
+
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('layout_probe', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    seen = {'joint_states': [], 'safe': []}
+    reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(JointState, '/joint_states', seen['joint_states'].append, reliable)
+    node.create_subscription(Bool, '/blade_monitor/safe', seen['safe'].append, latched)
+    processes, logs = {}, {}
+    try:
+        for name, command in commands.items():
+            logs[name] = open(tmp_path / f'{name}.log', 'w+')
+            # cwd outside the repository, so the source tree cannot be picked up.
+            processes[name] = subprocess.Popen(command, cwd=tmp_path, env=env,
+                                               stdin=subprocess.DEVNULL, stdout=logs[name],
+                                               stderr=subprocess.STDOUT, text=True)
+
+        def output(name):
+            logs[name].flush()
+            return (tmp_path / f'{name}.log').read_text()[-3000:]
+
+        wanted = ['joint_states'] + (['safe'] if with_monitor else [])
+        deadline = time.monotonic() + 60
+        while not all(seen[topic] for topic in wanted):
+            for name, process in processes.items():
+                assert process.poll() is None, f'{name} exited ({process.returncode}):\n' \
+                                               f'{output(name)}'
+            assert time.monotonic() < deadline, \
+                f'nothing on {[t for t in wanted if not seen[t]]}:\n' + \
+                '\n'.join(output(name) for name in processes)
+            executor.spin_once(timeout_sec=0.05)
+        message = seen['joint_states'][-1]
+        assert list(message.name) == ['rotor_joint', 'bead_joint', 'lift_joint']
+        assert all(map(math.isfinite, list(message.position) + list(message.velocity)))
+        assert assert_loopback_only([p.pid for p in processes.values()]), 'no UDP socket bound'
+        for name, process in processes.items():
+            seconds = _stop(process, timeout=10)
+            assert seconds < 5, f'{name} took {seconds:.1f} s to exit on SIGINT:\n{output(name)}'
+            assert process.returncode == 0, f'{name}: exit code {process.returncode}:\n' \
+                                            f'{output(name)}'
+            assert 'Traceback' not in output(name), output(name)
+    finally:
+        for process in processes.values():
+            _stop(process, timeout=5)
+        for log in logs.values():
+            log.close()
+        executor.shutdown(timeout_sec=5)
+        node.destroy_node()
+        context.try_shutdown()
 
 
 # --------------------------------------------------------------------------
