@@ -30,20 +30,17 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
-from .node_runtime import ConfigError, run_node
+from .node_runtime import ConfigError, declare_checked, run_node
 from .params import FIELDS, RigParams
 from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor
 from .scenarios import config_dir, read_ros_parameters
-from .sim_node import (BUILTIN_PARAMETERS, HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS,
-                       descriptor)
+from .sim_node import HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS
 
 NODE_NAME = 'blade_monitor'
 TICK_PERIOD = 0.1  # s, steady: forecast, freshness, and the latched brake re-sent at 10 Hz
@@ -110,22 +107,7 @@ class MonitorNode(Node):
                              f'{description}, {unit}' if unit else description, bounds, False)
                       for name, (value, unit, description, bounds) in OWN_PARAMETERS.items()})
         self._names = list(specs)
-        # rclpy offers no public accessor for the overrides it parsed.
-        overrides = set(getattr(self, '_parameter_overrides', {}))
-        # The simulator's keys in config/rig.yaml's shared section are its own, not typos.
-        unknown = sorted(overrides - set(specs) - set(defaults) - BUILTIN_PARAMETERS)
-        if unknown:
-            raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}; known: '
-                              f'{", ".join(sorted(specs))}')
-        for name, (value, description, bounds, read_only) in specs.items():
-            try:
-                self.declare_parameter(name, value,
-                                       descriptor(name, description, bounds, read_only, value))
-            except InvalidParameterTypeException as error:
-                raise ConfigError(f'parameter {name}: wrong type ({error}); '
-                                  f'expected a value like {value!r}') from None
-            except (InvalidParameterValueException, ParameterException) as error:
-                raise ConfigError(f'parameter {name}: {error}') from None
+        declare_checked(self, specs, known_elsewhere=set(defaults))
 
     def _changed_config(self, changes) -> MonitorConfig:
         return self.core.config.replace(

@@ -13,6 +13,55 @@ class ConfigError(Exception):
     """A parameter file or parameter the node cannot start with; says which and why."""
 
 
+# Parameters rclpy declares itself.
+BUILTIN_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
+
+
+def descriptor(name: str, description: str, bounds, read_only: bool, value):
+    """A ParameterDescriptor with the type, range or choices of a parameter."""
+    from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                    ParameterType)
+    result = ParameterDescriptor(name=name, description=description, read_only=read_only)
+    if isinstance(value, bool):
+        result.type = ParameterType.PARAMETER_BOOL
+    elif isinstance(value, int):
+        result.type = ParameterType.PARAMETER_INTEGER
+        result.integer_range = [IntegerRange(from_value=bounds[0], to_value=bounds[1], step=1)]
+    elif isinstance(value, float):
+        result.type = ParameterType.PARAMETER_DOUBLE
+        result.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
+                                                          to_value=float(bounds[1]))]
+    else:
+        result.type = ParameterType.PARAMETER_STRING
+        result.additional_constraints = 'one of: ' + ', '.join(bounds)
+    return result
+
+
+def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> None:
+    """Declare every parameter of specs {name: (default, description, bounds,
+    read_only)}, refusing to start (ConfigError naming the key) on a
+    parameter-file key nobody knows, a wrong type or an out-of-range value:
+    rclpy would ignore the first and raise cryptically on the others."""
+    from rclpy.exceptions import (InvalidParameterTypeException,
+                                  InvalidParameterValueException, ParameterException)
+    # rclpy offers no public accessor for the overrides it parsed.
+    overrides = set(getattr(node, '_parameter_overrides', {}))
+    # Keys the package's other nodes take (config/rig.yaml) are theirs, not typos.
+    unknown = sorted(overrides - set(specs) - set(known_elsewhere) - BUILTIN_PARAMETERS)
+    if unknown:
+        raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}; known: '
+                          f'{", ".join(sorted(specs))}')
+    for name, (value, description, bounds, read_only) in specs.items():
+        try:
+            node.declare_parameter(name, value,
+                                   descriptor(name, description, bounds, read_only, value))
+        except InvalidParameterTypeException as error:
+            raise ConfigError(f'parameter {name}: wrong type ({error}); '
+                              f'expected a value like {value!r}') from None
+        except (InvalidParameterValueException, ParameterException) as error:
+            raise ConfigError(f'parameter {name}: {error}') from None
+
+
 def make_executor(kind: str = 'events'):
     """'events': rclpy's EventsExecutor (measured at about a third of the
     SingleThreadedExecutor's CPU for a 1 kHz timer here); 'single': the
