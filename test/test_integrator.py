@@ -445,3 +445,27 @@ def test_simulate_equals_stepping(name):
                            (z, trajectory.z), (zdot, trajectory.zdot)):
         scale = np.max(np.abs(stepped)) + 1e-300
         assert np.max(np.abs(stepped - batch[:n])) <= 1e-12 * scale
+
+
+def test_simulate_matches_closed_form_on_transient_i():
+    """The issue's anchor: simulate() at dt = 1 ms against the paper's closed
+    form (mpmath) on transient I over [0, 10] s, to <= 1e-9 absolute."""
+    from blade_osc.closed_form import closed_form
+    p = load_scenario('transient_i').params
+    trajectory = simulate(p, 10.0, 1e-3)
+    samples = trajectory.t[::50]  # 201 points; mpmath costs ~ms each
+    x, xdot = closed_form(p, samples)
+    assert np.max(np.abs(trajectory.x[::50] - x)) <= 1e-9
+    assert np.max(np.abs(trajectory.xdot[::50] - xdot)) <= 1e-9
+
+
+def test_bead_position_in_the_fixed_frame():
+    from blade_osc.dynamics import bead_position
+    p = load_scenario('transient_i').params
+    trajectory = simulate(p, 2.0, 1e-3)
+    k = 1234
+    X, Y, Z = bead_position(p, trajectory.theta[k], trajectory.x[k], trajectory.z[k])
+    assert math.hypot(X, Y) == pytest.approx(abs(trajectory.x[k]), abs=1e-15)
+    assert math.atan2(Y, X) == pytest.approx(math.remainder(
+        trajectory.theta[k] + (math.pi if trajectory.x[k] < 0 else 0.0), 2 * math.pi), abs=1e-12)
+    assert Z == pytest.approx(p.shaft_height + trajectory.z[k], abs=1e-15)
