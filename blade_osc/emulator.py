@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 from scipy.optimize import brentq
 
-from .dynamics import reactions
 from .integrator import RigIntegrator
 from .omega_law import setpoint_law, torque_law
 from .params import RigParams
@@ -53,6 +52,10 @@ class Emulator:
         self.refused = {'brake_torque': 0, 'omega_cmd': 0}
         self.accepted = {'brake_torque': 0, 'omega_cmd': 0}
         self.end_stop_hits = 0
+        # Command timeout (s of sim time, 0 = off): with no valid command for
+        # that long, the rig brakes with max_brake_torque (a safe action).
+        self.command_timeout = 0.0
+        self.command_timeouts = 0  # how many times it fell back to the brake
         self.reset()
 
     # -- state ---------------------------------------------------------
@@ -64,6 +67,9 @@ class Emulator:
         self.latched_at = 0.0  # +-L while the bead rests on an end stop (halt)
         self.t_end_stop = None
         self.failure = None
+        self.last_command_step = 0  # the start's brake law counts as a command
+        self.timed_out = False
+        self.timed_out_at = None  # sim time of the last fall-back to the brake
 
     @property
     def t(self) -> float:
@@ -111,6 +117,7 @@ class Emulator:
         omega, _ = self.omega()
         self.integrator.omega_law = torque_law(omega, value, self.params.shaft_inertia, self.t)
         self.mode, self.command = 'torque', value
+        self._commanded()
         return None
 
     def command_omega(self, value: float) -> str | None:
@@ -124,7 +131,32 @@ class Emulator:
         self.integrator.omega_law = setpoint_law(omega, value, self.limits.max_angular_accel,
                                                  self.t)
         self.mode, self.command = 'omega', value
+        self._commanded()
         return None
+
+    def _commanded(self) -> None:
+        self.last_command_step = self.step_count
+        self.timed_out = False
+
+    def set_command_timeout(self, seconds: float) -> None:
+        """0 turns it off; otherwise counted from the last valid command (or reset)."""
+        if not (math.isfinite(seconds) and seconds >= 0.0):
+            raise ValueError(f'command_timeout = {seconds}: must be a finite number >= 0 s')
+        self.command_timeout = seconds
+
+    def _check_command_timeout(self) -> None:
+        """Brake with max_brake_torque once no valid command came for command_timeout."""
+        if self.timed_out or self.command_timeout <= 0.0:
+            return
+        if (self.step_count - self.last_command_step) * self.dt < self.command_timeout - 1e-12:
+            return
+        omega, _ = self.omega()
+        brake = self.limits.max_brake_torque
+        self.integrator.omega_law = torque_law(omega, brake, self.params.shaft_inertia, self.t)
+        self.mode, self.command = 'timeout', brake
+        self.timed_out = True
+        self.timed_out_at = self.t
+        self.command_timeouts += 1
 
     def set_max_angular_accel(self, value: float) -> None:
         if not (math.isfinite(value) and value > 0.0):
@@ -141,6 +173,8 @@ class Emulator:
             if self.failure:
                 return False
             self._step()
+            if self.command_timeout > 0.0 and not self.timed_out:
+                self._check_command_timeout()  # the brake applies from this step's end
         return not self.failure
 
     def _step(self) -> None:
@@ -193,4 +227,82 @@ class Emulator:
                 'commands_refused': sum(self.refused.values()),
                 'brake_torque_refused': self.refused['brake_torque'],
                 'omega_cmd_refused': self.refused['omega_cmd'],
-                'end_stop_hits': self.end_stop_hits}
+                'end_stop_hits': self.end_stop_hits,
+                'command_timeouts': self.command_timeouts}
+
+
+class Faults:
+    """Sensor faults injected into what the simulator publishes, never into
+    the integrator's state: a frozen sensor (the last published values again,
+    with new stamps), a seeded fraction of dropped publications, and Gaussian
+    noise of one standard deviation on every published position, velocity
+    (SI units: m, rad, m/s, rad/s) and reaction force (N).
+
+    `apply(values, exact)` takes the true published values and returns what
+    to publish, or None for a dropped publication. With the same seed and the
+    same sequence of calls it returns the same results (one uniform draw per
+    call and, with noise on, one normal draw per value, dropped or not).
+    """
+
+    def __init__(self, freeze: bool = False, drop_fraction: float = 0.0,
+                 noise_std: float = 0.0, seed: int = 0):
+        self.freeze = False
+        self.drop_fraction = 0.0
+        self.noise_std = 0.0
+        self.configure(freeze=freeze, drop_fraction=drop_fraction, noise_std=noise_std)
+        self.reseed(seed)
+        self.frozen_publications = 0
+        self.dropped_publications = 0
+        self._last = None
+
+    @staticmethod
+    def problem(name: str, value) -> str | None:
+        if name == 'freeze':
+            return None if isinstance(value, bool) else f'fault_freeze = {value!r}: must be a bool'
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            return f'fault_{name} = {value!r}: must be a finite number'
+        if name == 'drop_fraction' and not 0.0 <= value <= 1.0:
+            return f'fault_drop_fraction = {value}: must be in [0, 1]'
+        if name == 'noise_std' and value < 0.0:
+            return f'fault_noise_std = {value}: must be >= 0'
+        return None
+
+    def configure(self, **changes) -> None:
+        for name, value in changes.items():
+            reason = self.problem(name, value)
+            if reason:
+                raise ValueError(reason)
+        for name, value in changes.items():
+            setattr(self, name, bool(value) if name == 'freeze' else float(value))
+
+    def reseed(self, seed: int) -> None:
+        import random
+        self.seed = int(seed)
+        self._rng = random.Random(self.seed)
+
+    def active(self) -> str:
+        """'none', or the active faults, e.g. 'freeze, drop 0.1, noise 0.01'."""
+        parts = (['freeze'] if self.freeze else []) \
+            + ([f'drop {self.drop_fraction:g}'] if self.drop_fraction > 0.0 else []) \
+            + ([f'noise {self.noise_std:g}'] if self.noise_std > 0.0 else [])
+        return ', '.join(parts) or 'none'
+
+    def apply(self, values, exact=()):
+        """(noisy values, exact values) to publish, or None if dropped; `exact`
+        (the efforts) are frozen and dropped with the rest, but get no noise."""
+        rng = self._rng
+        dropped = rng.random() < self.drop_fraction
+        if self.noise_std > 0.0:
+            std = self.noise_std
+            published = (tuple(v + rng.gauss(0.0, std) for v in values), tuple(exact))
+        else:
+            published = (tuple(values), tuple(exact))
+        if self.freeze and self._last is not None:
+            published = self._last
+            self.frozen_publications += 1
+        if dropped:
+            self.dropped_publications += 1
+            return None
+        self._last = published
+        return published

@@ -24,10 +24,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType, SetParametersResult)
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -35,8 +32,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
-from .emulator import END_STOPS, Emulator, Limits
-from .node_runtime import ConfigError, run_node
+from .emulator import END_STOPS, Emulator, Faults, Limits
+from .node_runtime import ConfigError, declare_checked, run_node
 from .pacing import Pacer
 from .params import FIELDS, RigParams
 from .scenarios import config_dir, read_ros_parameters
@@ -71,27 +68,19 @@ SIM_PARAMETERS = {
     'end_stop': ('halt', 'at |x| = L the bead halts there (halt) or rebounds (bounce)',
                  END_STOPS, False),
     'restitution': (0.5, 'rebound speed / impact speed for end_stop = bounce', (0.0, 1.0), False),
+    'command_timeout': (0.0, 'brake with max_brake_torque when no valid command came for this '
+                        'long, s of sim time (0: off)', (0.0, 1e6), False),
+    # Fault injection: what is published, never the integrator's state.
+    'fault_freeze': (False, 'publish the last published state again (new stamps)', None, False),
+    'fault_drop_fraction': (0.0, 'fraction of joint_states/reaction_wrench publications '
+                            'dropped (seeded)', (0.0, 1.0), False),
+    'fault_noise_std': (0.0, 'std of Gaussian noise on published positions and velocities '
+                        '(m, rad, m/s, rad/s) and reaction forces (N)', (0.0, 1e3), False),
+    'fault_seed': (0, 'seed of the fault injection (drops and noise)', (0, 2**31 - 1), False),
 }
+FAULT_NAMES = {'fault_freeze': 'freeze', 'fault_drop_fraction': 'drop_fraction',
+               'fault_noise_std': 'noise_std'}
 LIMIT_NAMES = ('max_brake_torque', 'max_omega', 'max_angular_accel', 'end_stop', 'restitution')
-# Parameters rclpy declares itself.
-BUILTIN_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
-
-
-def descriptor(name: str, description: str, bounds, read_only: bool, value) -> ParameterDescriptor:
-    result = ParameterDescriptor(name=name, description=description, read_only=read_only)
-    if isinstance(value, bool):
-        result.type = ParameterType.PARAMETER_BOOL
-    elif isinstance(value, int):
-        result.type = ParameterType.PARAMETER_INTEGER
-        result.integer_range = [IntegerRange(from_value=bounds[0], to_value=bounds[1], step=1)]
-    elif isinstance(value, float):
-        result.type = ParameterType.PARAMETER_DOUBLE
-        result.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
-                                                          to_value=float(bounds[1]))]
-    else:
-        result.type = ParameterType.PARAMETER_STRING
-        result.additional_constraints = 'one of: ' + ', '.join(bounds)
-    return result
 
 
 def package_defaults() -> dict:
@@ -124,6 +113,10 @@ class SimNode(Node):
         except ValueError as error:
             raise ConfigError(str(error)) from None
         self.emulator = Emulator(params, dt, limits)
+        self.emulator.set_command_timeout(get('command_timeout'))
+        self.faults = Faults(**{key: get(name) for name, key in FAULT_NAMES.items()},
+                             seed=get('fault_seed'))
+        self._timeout_logged = 0
         self.pacer = Pacer(dt, get('real_time_factor'), 1,
                            max(1, round(get('max_catch_up') * rate)))
         self.paused = get('start_paused')
@@ -185,22 +178,7 @@ class SimNode(Node):
         specs.update({name: (defaults.get(name, value), description, bounds, read_only)
                       for name, (value, description, bounds, read_only)
                       in SIM_PARAMETERS.items()})
-        # rclpy offers no public accessor for the overrides it parsed.
-        overrides = set(getattr(self, '_parameter_overrides', {}))
-        # Keys of the other nodes in config/rig.yaml are theirs, not typos.
-        unknown = sorted(overrides - set(specs) - set(defaults) - BUILTIN_PARAMETERS)
-        if unknown:
-            raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}; known: '
-                              f'{", ".join(sorted(specs))}')
-        for name, (value, description, bounds, read_only) in specs.items():
-            try:
-                self.declare_parameter(name, value,
-                                       descriptor(name, description, bounds, read_only, value))
-            except InvalidParameterTypeException as error:
-                raise ConfigError(f'parameter {name}: wrong type ({error}); '
-                                  f'expected a value like {value!r}') from None
-            except (InvalidParameterValueException, ParameterException) as error:
-                raise ConfigError(f'parameter {name}: {error}') from None
+        declare_checked(self, specs, known_elsewhere=set(defaults))
 
     def _value(self, name: str):
         return self.get_parameter(name).value
@@ -215,6 +193,11 @@ class SimNode(Node):
             limits = {c.name: c.value for c in changes if c.name in LIMIT_NAMES}
             if limits:
                 Limits(**{**vars(self.emulator.limits), **limits})
+            for change in changes:
+                if change.name in FAULT_NAMES:
+                    reason = Faults.problem(FAULT_NAMES[change.name], change.value)
+                    if reason:
+                        raise ValueError(reason)
         except (ValueError, TypeError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
@@ -239,6 +222,15 @@ class SimNode(Node):
                 self.timer.timer_period_ns = int(1e9 * self._wakeup_period())
             elif change.name == 'max_catch_up':
                 self.pacer.max_catch_up = max(1, round(change.value * self.integration_rate))
+            elif change.name == 'command_timeout':
+                self.emulator.set_command_timeout(change.value)
+            elif change.name in FAULT_NAMES:
+                self.faults.configure(**{FAULT_NAMES[change.name]: change.value})
+            elif change.name == 'fault_seed':
+                self.faults.reseed(change.value)
+        if any(change.name.startswith('fault_') for change in changes):
+            self.get_logger().warning(f'fault injection: {self.faults.active()}')
+            self._publish_diagnostics()
 
     # -- commands -----------------------------------------------------------
     def _on_brake_torque(self, msg: Float64) -> None:
@@ -282,10 +274,21 @@ class SimNode(Node):
                 self._halt(emulator.failure)
                 return
             due -= chunk
+            if emulator.command_timeouts != self._timeout_logged:
+                self._log_command_timeout()
             if emulator.step_count % self.steps_per_publish == 0:
                 self._publish_state()
                 if self.halt_reason:
                     return
+
+    def _log_command_timeout(self) -> None:
+        self._timeout_logged = self.emulator.command_timeouts
+        self.get_logger().warning(
+            f'no valid command for command_timeout = {self.emulator.command_timeout:g} s: '
+            f'braking with max_brake_torque = {self.emulator.limits.max_brake_torque:g} N*m '
+            f'from t = {self.emulator.timed_out_at:.6f} s until the next valid command '
+            f'(timeout #{self._timeout_logged})')
+        self._publish_diagnostics()
 
     def _publish_state(self) -> None:
         emulator = self.emulator
@@ -302,17 +305,25 @@ class SimNode(Node):
         if self.clock_pub is not None:
             self.clock_msg.clock = stamp
             self.clock_pub.publish(self.clock_msg)
-        joint = self.joint_msg
-        joint.header.stamp = stamp
-        joint.position = [theta, x, z]
-        joint.velocity = [omega, xdot, zdot]
-        joint.effort = list(efforts)
-        self.joint_pub.publish(joint)
-        wrench = self.wrench_msg
-        wrench.header.stamp = stamp
-        wrench.wrench.force.y = r_y
-        wrench.wrench.force.z = r_z
-        self.wrench_pub.publish(wrench)
+        faults = self.faults
+        if faults.freeze or faults.drop_fraction > 0.0 or faults.noise_std > 0.0:
+            published = faults.apply((theta, x, z, omega, xdot, zdot, r_y, r_z), efforts)
+            if published is not None:
+                (theta, x, z, omega, xdot, zdot, r_y, r_z), efforts = published
+        else:
+            published = True
+        if published is not None:  # a dropped publication: /clock still runs
+            joint = self.joint_msg
+            joint.header.stamp = stamp
+            joint.position = [theta, x, z]
+            joint.velocity = [omega, xdot, zdot]
+            joint.effort = list(efforts)
+            self.joint_pub.publish(joint)
+            wrench = self.wrench_msg
+            wrench.header.stamp = stamp
+            wrench.wrench.force.y = r_y
+            wrench.wrench.force.z = r_z
+            self.wrench_pub.publish(wrench)
         if self._level() != self._last_level:  # e.g. the bead reached an end stop
             self._publish_diagnostics()
 
@@ -361,7 +372,7 @@ class SimNode(Node):
     def _level(self) -> bytes:
         if self.halt_reason:
             return DiagnosticStatus.ERROR
-        if self.emulator.latched_at:
+        if self.emulator.latched_at or self.emulator.timed_out or self.faults.active() != 'none':
             return DiagnosticStatus.WARN
         return DiagnosticStatus.OK
 
@@ -373,8 +384,13 @@ class SimNode(Node):
             status.message = f'halted: {self.halt_reason}'
         elif emulator.latched_at:
             status.message = f'bead on the end stop at x = {emulator.latched_at:+g} m'
+        elif emulator.timed_out:
+            status.message = (f'command timeout: braking with max_brake_torque since no valid '
+                              f'command came for {emulator.command_timeout:g} s')
         else:
             status.message = 'paused' if self.paused else 'running'
+        if self.faults.active() != 'none':
+            status.message += f' (fault injection: {self.faults.active()})'
         now = time.monotonic_ns()
         values = {'sim_time': f'{emulator.t:.6f}', 'mode': emulator.mode,
                   'command': f'{emulator.command:g}',
@@ -385,6 +401,12 @@ class SimNode(Node):
                   't_end_stop': ('' if emulator.t_end_stop is None
                                  else f'{emulator.t_end_stop:.6f}')}
         values.update({name: str(count) for name, count in emulator.counters().items()})
+        values.update({'command_timeout': f'{emulator.command_timeout:g}',
+                       'timed_out': str(emulator.timed_out).lower(),
+                       'faults': self.faults.active(),
+                       'fault_seed': str(self.faults.seed),
+                       'publications_dropped': str(self.faults.dropped_publications),
+                       'publications_frozen': str(self.faults.frozen_publications)})
         status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
         array = DiagnosticArray(status=[status])
         array.header.stamp = stamp_of(emulator.step_count, self.integration_rate)

@@ -39,6 +39,12 @@
     end_stop: halt
     restitution: 0.5
     duration: 0.0
+    command_timeout: 0.0  # s of sim time; 0: off
+    # Fault injection (what is published only; the integrator's truth is untouched)
+    fault_freeze: false
+    fault_drop_fraction: 0.0
+    fault_noise_std: 0.0
+    fault_seed: 0
     # Monitor (blade_monitor)
     warn_fraction: 0.9
     ry_limit: 10.0
