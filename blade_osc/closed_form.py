@@ -29,6 +29,11 @@ evaluation measures its own cancellation (the size of the terms summed against t
 size of the result) and, if fewer than `dps` digits would survive, the solution is
 rebuilt at a higher precision and evaluated again. So the digits are real even where
 the Kummer functions are huge (|tau| large) and the state is small.
+
+closed_form_fast (and closed_form(..., method='auto')) at the end of this module evaluates
+the same closed form in double precision with scipy.special, estimates its error point by
+point and uses ClosedFormSolution wherever 1e-10 (relative to the state size) is not
+certified; closed_form's default stays this mpmath path.
 """
 from __future__ import annotations
 
@@ -369,8 +374,20 @@ class ClosedFormSolution:
             return self._weber.forcing_integrals(t)
 
 
-def closed_form(params: RigParams, t):
-    """x(t) (m) and x'(t) (m/s) as float arrays shaped like t (s, any order, >= 0)."""
+def closed_form(params: RigParams, t, method: str = 'mpmath'):
+    """x(t) (m) and x'(t) (m/s) as float arrays shaped like t (s, any order, >= 0).
+
+    method: 'mpmath' (default: ClosedFormSolution, 40 digits, the reference), 'auto'
+    (double precision where a per-point estimate certifies FAST_RTOL = 1e-10 relative to
+    the state size, mpmath elsewhere; see closed_form_fast) or 'fast' (double only, no
+    check: may be wrong where the estimate would have fallen back).
+    """
+    if method != 'mpmath':
+        if method not in FAST_METHODS:
+            raise ValueError(f'method = {method!r}: expected one of {FAST_METHODS}')
+        from .closed_form_fast import closed_form_fast  # scipy.special only when asked for
+        result = closed_form_fast(params, t, fallback=method == 'auto')
+        return result.x, result.xdot
     times = np.asarray(t, dtype=float)
     if not np.all(np.isfinite(times)) or np.any(times < 0):
         raise ValueError('times must be finite and >= 0 s')
@@ -379,3 +396,6 @@ def closed_form(params: RigParams, t):
     x = np.array([float(s[0]) for s in states], dtype=float).reshape(times.shape)
     xdot = np.array([float(s[1]) for s in states], dtype=float).reshape(times.shape)
     return x, xdot
+
+
+FAST_METHODS = ('mpmath', 'auto', 'fast')

@@ -1,0 +1,184 @@
+"""Helpers for the tests that run the package's executables as processes
+(test_player, test_governor, test_record): start one as `ros2 run` would
+(`python -m blade_osc.<module> ... --ros-args ...`), stop it with SIGINT then
+SIGKILL, and a probe node in the test process, spun in a thread of its own.
+
+DDS stays on loopback: conftest has set the environment before any test
+module imports rclpy, and the processes inherit it (checked here).
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import conftest
+
+assert os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') == str(conftest.LOOPBACK_PROFILE)
+assert os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'SYSTEM_DEFAULT'
+
+REPO = conftest.REPO
+SCENARIOS = REPO / 'config' / 'scenarios'
+STARTUP_TIMEOUT = 60.0  # s: importing rclpy and scipy on a loaded machine
+TIMEOUT = 30.0  # s: any other wait
+
+
+class NodeProcess:
+    """One executable of the package in a process of its own, output to a log file."""
+
+    def __init__(self, module: str, args, log_path: Path):
+        self.command = [sys.executable, '-m', f'blade_osc.{module}', *args]
+        self.name = module
+        self.log_path = log_path
+        self._log = open(log_path, 'wb')
+        self.proc = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=self._log,
+                                     stderr=subprocess.STDOUT, cwd=REPO,
+                                     env=dict(os.environ, PYTHONUNBUFFERED='1'))
+        self.pid = self.proc.pid
+
+    def output(self) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text(errors='replace')
+
+    def assert_alive(self) -> None:
+        if self.proc.poll() is not None:
+            raise AssertionError(f'{self.name} exited with {self.proc.returncode}:\n'
+                                 f'{self.output()[-4000:]}')
+
+    def wait(self, timeout: float) -> int:
+        """The exit code once it has exited by itself (AssertionError after `timeout`)."""
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f'{self.name} still running after {timeout} s:\n'
+                                 f'{self.output()[-4000:]}') from None
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT (Ctrl-C), then SIGKILL if it has not exited within `timeout`; the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=30)
+        self._log.close()
+        return self.proc.returncode
+
+
+def sim(log_dir: Path, scenario: str, *ros_args: str) -> NodeProcess:
+    """A simulator on a scenario file, started paused (so that the other nodes
+    can connect before t = 0); more --ros-args may follow."""
+    return NodeProcess('sim_node', ['--ros-args', '--params-file',
+                                    str(SCENARIOS / f'{scenario}.yaml'),
+                                    '-p', 'start_paused:=true', *ros_args],
+                       log_dir / 'sim.log')
+
+
+class Processes:
+    """Every process a test starts; `stop_all()` (in a finally) leaves none running."""
+
+    def __init__(self):
+        self.items: list[NodeProcess] = []
+
+    def start(self, process: NodeProcess) -> NodeProcess:
+        self.items.append(process)
+        return process
+
+    def assert_alive(self) -> None:
+        for process in self.items:
+            process.assert_alive()
+
+    def stop_all(self) -> None:
+        for process in reversed(self.items):
+            process.stop()
+
+
+def wait_until(predicate, what: str, timeout: float = TIMEOUT, alive=None):
+    """Poll `predicate` until it returns a true value (returned) or the deadline."""
+    deadline = time.monotonic() + timeout
+    while True:
+        result = predicate()
+        if result:
+            return result
+        if alive is not None:
+            alive()
+        if time.monotonic() > deadline:
+            raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+        time.sleep(0.02)
+
+
+class Probe:
+    """A node in the test process: collects messages of the topics it is told
+    to watch, publishes, and calls the sim's ~/pause. Spun in a thread."""
+
+    def __init__(self, name: str):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from std_srvs.srv import SetBool
+        self.SetBool = SetBool
+        self.context = Context()
+        # No signal handlers: Ctrl-C must still reach pytest.
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.lock = threading.Lock()
+        self.received: dict[str, list] = {}
+        self.pause_client = self.node.create_client(SetBool, '/blade_sim/pause')
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._spin, name=f'{name}-spin', daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while not self._stop.is_set() and self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except BaseException as error:  # reported by messages()
+            self.error = error
+
+    def watch(self, msg_type, topic: str) -> None:
+        """Keep every message on `topic` (reliable, deep history: none dropped)."""
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
+                          reliability=ReliabilityPolicy.RELIABLE)
+        self.received[topic] = []
+
+        def keep(msg, topic=topic):
+            with self.lock:
+                self.received[topic].append(msg)
+        self.node.create_subscription(msg_type, topic, keep, deep)
+
+    def messages(self, topic: str) -> list:
+        if self.error is not None:
+            raise AssertionError(f'the probe executor failed: {self.error!r}')
+        with self.lock:
+            return list(self.received[topic])
+
+    def unpause_sim(self, timeout: float = TIMEOUT) -> None:
+        if not self.pause_client.wait_for_service(timeout_sec=timeout):
+            raise AssertionError('/blade_sim/pause not available')
+        done = threading.Event()
+        future = self.pause_client.call_async(self.SetBool.Request(data=False))
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout) or not future.result().success:
+            raise AssertionError('/blade_sim/pause(false) failed')
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=10)
+        self.executor.shutdown(timeout_sec=5)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def stamp_s(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
