@@ -20,6 +20,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-mpmath</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- rosbags (record) has no rosdep key: pip install rosbags -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,0 +1,143 @@
+"""blade_governor: spins the shaft down (or up) as fast as |R_y| <= ry_target
+allows (executable `governor`). The control law is in blade_osc/governor.py.
+
+    governor --ros-args -p ry_target:=5.0
+    governor --ros-args -p direction:=up -p omega_goal:=4.0
+
+Each joint_states sample (omega, x, xdot) yields one brake_torque command
+(reliable, depth 10; > 0 brakes, < 0 drives), so the controller runs at the
+simulator's publish_rate in sim time. reaction_wrench gives the measured R_y,
+whose peak the governor reports. Once |omega| has reached omega_goal it logs
+"done" (for a spin-up it first commands torque 0, which holds the speed; a
+brake holds a stopped shaft by itself) and exits with 0; Ctrl-C exits with 1.
+
+Parameters (the rig ones default to config/rig.yaml, so --params-file
+config/rig.yaml or a scenario file works as for the other nodes):
+  ry_target         N      keep |R_y| below this (default: ry_limit, 10)
+  margin            -      aim at (1 - margin) ry_target (0.1)
+  direction         -      down | up
+  omega_goal        rad/s  the speed to reach (0)
+  max_brake_torque  N*m    largest |torque| commanded (the simulator refuses more)
+  mass, shaft_inertia      the rig's m and J_z, which the law uses
+"""
+from __future__ import annotations
+
+import sys
+
+from .dds import use_loopback_profile
+
+use_loopback_profile()  # the hard rule: DDS on loopback before rclpy is even imported
+
+import rclpy  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from .governor import GovernorConfig, choose_torque  # noqa: E402
+from .node_runtime import ConfigError, run_node  # noqa: E402
+from .scenarios import config_dir, read_ros_parameters  # noqa: E402
+
+NODE_NAME = 'blade_governor'
+
+
+def parameter_defaults() -> dict:
+    rig = read_ros_parameters(config_dir() / 'rig.yaml', node_name=NODE_NAME)
+    return {
+        'ry_target': (float(rig['ry_limit']), 'keep |R_y| below this, N'),
+        'margin': (0.1, 'aim at (1 - margin) * ry_target'),
+        'direction': ('down', 'down: brake towards omega_goal; up: drive towards it'),
+        'omega_goal': (0.0, 'the shaft speed to reach, rad/s'),
+        'max_brake_torque': (float(rig['max_brake_torque']),
+                             'largest |torque| commanded, N*m'),
+        'mass': (float(rig['mass']), 'mass m of the bead, kg'),
+        'shaft_inertia': (float(rig['shaft_inertia']), 'axial moment of inertia J_z, kg*m^2'),
+    }
+
+
+class GovernorNode(Node):
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        values = {}
+        for name, (default, description) in parameter_defaults().items():
+            try:
+                self.declare_parameter(name, default, ParameterDescriptor(description=description))
+            except Exception as error:  # a wrong type in a parameter file or -p
+                raise ConfigError(f'parameter {name}: {error}') from None
+            values[name] = self.get_parameter(name).value
+        try:
+            self.config = GovernorConfig(
+                mass=values['mass'], shaft_inertia=values['shaft_inertia'],
+                max_torque=values['max_brake_torque'], ry_target=values['ry_target'],
+                margin=values['margin'], direction=values['direction'],
+                omega_goal=values['omega_goal'])
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+        self.done = False
+        self.last_stamp = None  # sim time of the previous joint_states sample, s
+        self.peak_ry = 0.0  # N, measured
+        self.commands = 0
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.publisher = self.create_publisher(Float64, 'brake_torque', reliable)
+        self.create_subscription(JointState, 'joint_states', self._on_joints, reliable)
+        self.create_subscription(WrenchStamped, 'reaction_wrench', self._on_wrench, reliable)
+        c = self.config
+        self.get_logger().info(
+            f'spin {c.direction} to |omega| = {c.omega_goal:g} rad/s with |R_y| <= '
+            f'{(1 - c.margin) * c.ry_target:g} N (target {c.ry_target:g} N, margin '
+            f'{c.margin:g}), |torque| <= {c.max_torque:g} N*m')
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        self.peak_ry = max(self.peak_ry, abs(msg.wrench.force.y))
+
+    def _on_joints(self, msg: JointState) -> None:
+        if self.done:
+            return
+        try:
+            rotor, bead = msg.name.index('rotor_joint'), msg.name.index('bead_joint')
+            omega, x, xdot = msg.velocity[rotor], msg.position[bead], msg.velocity[bead]
+        except (ValueError, IndexError):
+            self.get_logger().warning('joint_states without rotor_joint and bead_joint',
+                                      throttle_duration_sec=5.0)
+            return
+        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        period = t - self.last_stamp if self.last_stamp is not None else 0.0
+        self.last_stamp = t
+        if self.config.reached(omega):
+            self._finish(t, omega)
+            return
+        torque = choose_torque(self.config, omega, x, xdot, max(period, 0.0))
+        self.publisher.publish(Float64(data=float(torque)))
+        self.commands += 1
+
+    def _finish(self, t: float, omega: float) -> None:
+        self.done = True
+        if self.config.direction == 'up':
+            self.publisher.publish(Float64(data=0.0))  # hold the speed reached
+        acked = self.publisher.wait_for_all_acked(Duration(seconds=5.0))
+        self.get_logger().info(
+            f'done: |omega| = {abs(omega):.4f} rad/s at t = {t:.3f} s after {self.commands} '
+            f'commands; peak |R_y| = {self.peak_ry:.3f} N (target {self.config.ry_target:g} N)'
+            + ('' if acked else '; the last command was not acknowledged'))
+        rclpy.try_shutdown()  # ends run_node's spin: exit code 0
+
+
+def main(args=None):
+    nodes = []
+
+    def governor():  # its __name__ prefixes a ConfigError message
+        nodes.append(GovernorNode())
+        return nodes[-1]
+
+    code = run_node(governor, args)
+    if code == 0 and not (nodes and nodes[0].done):
+        print('governor: interrupted before reaching omega_goal', file=sys.stderr)
+        code = 1
+    raise SystemExit(code)
+
+
+if __name__ == '__main__':
+    main()

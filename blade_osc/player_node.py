@@ -1,0 +1,145 @@
+"""blade_player: plays a command profile onto the rig in sim time (executable `player`).
+
+    player --scenario transient_iv                       # the scenario's brake torque
+    player --profile omega_steps --topic omega_cmd       # config/profiles/omega_steps.csv
+    player --profile my.csv --topic brake_torque --ros-args -r __ns:=/rig1
+
+Time is the simulator's: the node follows /clock (the same source as
+use_sim_time), and the profile's t = 0 is the first /clock sample it receives,
+so a sim started paused plays from its own t = 0 (play starts once the command
+topic has a subscriber: a command sent before would be lost). Each point is published
+once, when its time has come (the simulator keeps the last command), on the
+relative topic brake_torque or omega_cmd (reliable, depth 10). After the last
+point and the profile's end it logs "done", waits until the simulator has
+acknowledged the commands and exits with 0; Ctrl-C before that exits with 1.
+If sim time goes back (the sim's ~/reset), play starts again from the start.
+The value in force is sent again every `resend_period` s of sim time
+(parameter, default 0.1; 0: only when it changes), so that a simulator with a
+command_timeout keeps obeying; a repeated command changes nothing else.
+The profile formats are described in blade_osc/player.py.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .dds import use_loopback_profile
+
+use_loopback_profile()  # the hard rule: DDS on loopback before rclpy is even imported
+
+import rclpy  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.utilities import remove_ros_args  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from .node_runtime import run_node  # noqa: E402
+from .player import TOPICS, Profile, load_profile, scenario_profile  # noqa: E402
+from .scenarios import scenario_names  # noqa: E402
+
+ACK_TIMEOUT = 5.0  # s (wall): how long to wait for the simulator to acknowledge the last command
+
+
+class PlayerNode(Node):
+    def __init__(self, profile: Profile):
+        super().__init__('blade_player')
+        self.profile = profile
+        self.start = None  # sim time of the first /clock sample, s
+        self.sent = -1  # index of the last point published
+        self.done = False
+        self.last_time = None  # sim time of the latest /clock sample, s
+        self.sent_at = None  # sim time of the last publication, s
+        # Re-sending the value in force keeps a simulator with a command
+        # timeout (a dead-man's switch) obeying; a repeat changes nothing else.
+        self.resend_period = self.declare_parameter('resend_period', 0.1).value  # s, 0: never
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.publisher = self.create_publisher(Float64, profile.topic, reliable)
+        self.create_subscription(Clock, '/clock', self._on_clock, reliable)
+        unit = TOPICS[profile.topic][0]
+        self.get_logger().info(
+            f'waiting for /clock to play {len(profile.times)} point(s) onto '
+            f'{self.publisher.topic_name} ({unit}) over {profile.end:g} s of sim time')
+
+    def _on_clock(self, msg: Clock) -> None:
+        if self.done:
+            return
+        now = msg.clock.sec + 1e-9 * msg.clock.nanosec
+        if self.start is None and self.publisher.get_subscription_count() == 0:
+            # A command sent before the simulator listens would be lost (volatile).
+            self.get_logger().info(f'waiting for a subscriber on {self.publisher.topic_name}',
+                                   once=True)
+            return
+        if self.start is None or now < self.last_time:
+            if self.start is not None:
+                self.get_logger().warning(f'sim time went back to {now:.3f} s: playing again')
+            self.start, self.sent = now, -1
+            self.get_logger().info(f'playing from t = {now:.3f} s')
+        self.last_time = now
+        elapsed = now - self.start
+        index = self.profile.due(elapsed)
+        if index > self.sent:
+            # Points that fell due together: only the newest matters to the sim.
+            value = self.profile.values[index]
+            self.publisher.publish(Float64(data=value))
+            self.sent, self.sent_at = index, now
+            self.get_logger().info(f'{self.profile.topic} = {value:g} at t = {now:.3f} s')
+        elif index >= 0 and 0.0 < self.resend_period <= now - self.sent_at:
+            self.publisher.publish(Float64(data=self.profile.values[index]))
+            self.sent_at = now
+        if self.sent == len(self.profile.times) - 1 and elapsed >= self.profile.end:
+            self.done = True
+            acked = self.publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))
+            self.get_logger().info(
+                f'done: profile played from t = {self.start:.3f} to {now:.3f} s'
+                + ('' if acked else ' (the last command was not acknowledged)'))
+            rclpy.try_shutdown()  # ends run_node's spin: exit code 0
+
+
+def parse_args(argv):
+    parser = argparse.ArgumentParser(
+        prog='player', description='Play a brake-torque or omega profile onto the rig in sim '
+        'time. ROS arguments go after --ros-args.')
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument('--scenario', choices=scenario_names(),
+                        help="a paper scenario: its constant brake torque for its duration")
+    source.add_argument('--profile', metavar='FILE',
+                        help='CSV of "t, value" lines (a path, or a name in config/profiles)')
+    parser.add_argument('--topic', choices=sorted(TOPICS),
+                        help='the command topic of --profile: brake_torque (N*m) or omega_cmd '
+                        '(rad/s); required with --profile')
+    options = parser.parse_args(argv)
+    try:
+        if options.scenario:
+            if options.topic not in (None, 'brake_torque'):
+                parser.error('a scenario plays brake_torque')
+            return scenario_profile(options.scenario)
+        if options.topic is None:
+            parser.error('--profile needs --topic brake_torque or --topic omega_cmd')
+        return load_profile(options.profile, options.topic)
+    except ValueError as error:
+        parser.error(str(error))
+
+
+def main(args=None):
+    argv = list(sys.argv if args is None else args)
+    profile = parse_args(remove_ros_args(argv)[1:])
+    nodes = []
+
+    def player():  # its __name__ prefixes a ConfigError message
+        nodes.append(PlayerNode(profile))
+        return nodes[-1]
+
+    code = run_node(player, argv)
+    if code == 0 and not (nodes and nodes[0].done):
+        node = nodes[0] if nodes else None
+        sent = node.sent + 1 if node else 0
+        print(f'player: interrupted before the end ({sent} of {len(profile.times)} point(s) '
+              'sent)', file=sys.stderr)
+        code = 1
+    raise SystemExit(code)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,157 @@
+"""blade_record: records topics into a rosbag2 bag in MCAP storage (executable
+`record`), as `ros2 bag record -o` does, with the `rosbags` library.
+
+    record -o run1                           # joint_states, reaction_wrench, /diagnostics, /clock
+    record -o run2 joint_states brake_torque --ros-args -r __ns:=/rig1
+
+Relative topic names resolve in the node's namespace, as for the other nodes.
+A topic is subscribed once it has a publisher (checked every 0.1 s, so the
+recorder may start before the rig): with the publishers' reliability and
+durability, and a deep history (1000) so that a slow moment loses nothing.
+Each message is written as the CDR bytes rclpy received (raw subscription),
+stamped with the node's clock at receipt (system time; sim time with
+--ros-args -p use_sim_time:=true), as ros2 bag does; the messages' own header
+stamps are sim time. Ctrl-C or SIGTERM stops it: what has already arrived is
+written, then the bag is closed (MCAP summary and metadata.yaml), exit 0.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+import time
+from pathlib import Path
+
+from .dds import use_loopback_profile
+
+use_loopback_profile()  # the hard rule: DDS on loopback before rclpy is even imported
+
+import rclpy  # noqa: E402
+from rclpy.clock import Clock, ClockType  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from rclpy.utilities import remove_ros_args  # noqa: E402
+
+from .record import DEFAULT_TOPICS, BagWriter, qos  # noqa: E402
+
+DISCOVERY_PERIOD = 0.1  # s (steady): how often to look for the topics not yet subscribed
+HISTORY_DEPTH = 1000  # messages the reader queues while this process is busy
+
+
+def message_class(msgtype: str):
+    """The rclpy message class of 'pkg/msg/Name'."""
+    package, _, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{package}.msg'), name)
+
+
+class RecordNode(Node):
+    def __init__(self, output: Path, topics):
+        super().__init__('blade_record')
+        self.topics = [self.resolve_topic_name(topic) for topic in topics]
+        self.bag = BagWriter(output)  # last: nothing after it may fail and leave it open
+        self.pending = list(self.topics)  # not subscribed yet
+        self.received = 0
+        self.discovery = self.create_timer(DISCOVERY_PERIOD, self._discover,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f'recording {", ".join(self.topics)} into {output}')
+
+    def _discover(self) -> None:
+        types = dict(self.get_topic_names_and_types())
+        for topic in list(self.pending):
+            publishers = self.get_publishers_info_by_topic(topic)
+            if topic not in types or not publishers:
+                continue  # wait for a publisher, whose QoS the subscription must match
+            self.pending.remove(topic)
+            msgtype = types[topic][0]
+            if not self.bag.knows(msgtype):
+                self.get_logger().error(f'{topic}: type {msgtype} unknown to the rosbags '
+                                        'type store: not recorded')
+                continue
+            profiles = [p.qos_profile for p in publishers]
+            reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
+            latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles)
+            self.bag.add_topic(topic, msgtype, [qos(reliable, latched, p.depth) for p in profiles])
+            subscription_qos = QoSProfile(
+                depth=HISTORY_DEPTH,
+                reliability=(ReliabilityPolicy.RELIABLE if reliable
+                             else ReliabilityPolicy.BEST_EFFORT),
+                durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                            else DurabilityPolicy.VOLATILE))
+            self.create_subscription(message_class(msgtype), topic,
+                                     lambda cdr, topic=topic: self._write(topic, cdr),
+                                     subscription_qos, raw=True)
+            self.get_logger().info(f'subscribed to {topic} ({msgtype})')
+        if not self.pending:
+            self.discovery.cancel()
+
+    def _write(self, topic: str, cdr: bytes) -> None:
+        self.bag.write(topic, self.get_clock().now().nanoseconds, cdr)
+        self.received += 1
+        if self.bag.counts[topic] == 1:  # data flows: say so once
+            self.get_logger().info(f'first message on {topic}')
+
+    def summary(self) -> str:
+        counts = ', '.join(f'{topic}: {count}' for topic, count in self.bag.counts.items())
+        return f'{self.received} messages ({counts or "no topic found"})'
+
+
+def parse_args(argv):
+    parser = argparse.ArgumentParser(
+        prog='record', description='Record topics into a rosbag2 bag (MCAP storage), as '
+        '`ros2 bag record -o`. Ctrl-C stops and closes the bag. ROS arguments go after '
+        '--ros-args.')
+    parser.add_argument('-o', '--output', type=Path,
+                        help='bag directory to create (default: rosbag2_<date>-<time>)')
+    parser.add_argument('topics', nargs='*', default=list(DEFAULT_TOPICS),
+                        help=f'topics to record (default: {" ".join(DEFAULT_TOPICS)})')
+    options = parser.parse_args(argv)
+    if options.output is None:
+        options.output = Path(time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S'))
+    if options.output.exists():
+        parser.error(f'{options.output} exists already: choose a new bag directory')
+    return options
+
+
+def drain(executor, node: RecordNode, idle_passes: int = 3, timeout: float = 1.0) -> None:
+    """Run callbacks until the messages DDS has already received are written:
+    until a few passes find nothing, or `timeout` s if the topics keep flowing."""
+    idle, deadline = 0, time.monotonic() + timeout
+    while idle < idle_passes and time.monotonic() < deadline:
+        before = node.received
+        executor.spin_once(timeout_sec=0.05)
+        idle = idle + 1 if node.received == before else 0
+
+
+def main(args=None):
+    argv = list(sys.argv if args is None else args)
+    options = parse_args(remove_ros_args(argv)[1:])
+    # Our own handlers, not rclpy's: rclpy's would shut the context down at
+    # once, and the messages still queued in DDS could no longer be taken.
+    stopping = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda number, frame: stopping.append(number))
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    node = executor = None
+    try:
+        node = RecordNode(options.output, options.topics)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stopping:
+            executor.spin_once(timeout_sec=0.1)
+        drain(executor, node)
+    finally:
+        if node is not None:
+            node.bag.close()
+            print(f'record: closed {options.output}: {node.summary()}', file=sys.stderr)
+            node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown()
+    raise SystemExit(0)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,201 @@
+"""The player: profiles (scenarios and CSV files) without ROS, the command
+line, and the `player` executable driving a real simulator in sim time."""
+from __future__ import annotations
+
+import importlib.util
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import ros_processes as rp
+
+from blade_osc.player import Profile, check_profile, load_profile, scenario_profile
+from blade_osc.scenarios import load_scenario, scenario_names
+
+LIMITS = {'brake_torque': 10.0, 'omega_cmd': 100.0}  # config/rig.yaml
+needs_rclpy = pytest.mark.skipif(importlib.util.find_spec('rclpy') is None,
+                                 reason='rclpy not installed')
+
+
+@pytest.mark.parametrize('name', scenario_names())
+def test_scenario_profile_is_its_constant_brake(name):
+    scenario = load_scenario(name)
+    profile = scenario_profile(name)
+    assert profile.topic == 'brake_torque'
+    assert profile.times == (0.0,)
+    assert profile.values == (scenario.params.brake_torque,)
+    assert profile.end == scenario.duration
+
+
+def test_shipped_profiles_load():
+    steps = load_profile('omega_steps', 'omega_cmd')
+    assert steps.times == (0.0, 3.0, 6.0, 9.0) and steps.values == (3.0, 1.5, 2.5, 0.0)
+    assert steps.end == 9.0
+    pulses = load_profile('brake_pulses.csv', 'brake_torque')
+    assert pulses.values == (0.0, 1.0, -1.0, 0.0)
+
+
+def test_profile_file_format(tmp_path):
+    path = tmp_path / 'p.csv'
+    path.write_text('# a comment\n\ntime_s,torque_Nm\n0, 0.5  # trailing comment\n'
+                    '1.5,-0.25\n')
+    profile = load_profile(str(path), 'brake_torque')
+    assert profile == Profile('brake_torque', (0.0, 1.5), (0.5, -0.25), 1.5)
+    assert [profile.due(t) for t in (-0.1, 0.0, 1.49, 1.5, 99.0)] == [-1, 0, 0, 1, 1]
+
+
+@pytest.mark.parametrize('text, problem', [
+    ('0, 1\n0, 2\n', 'strictly increasing'),
+    ('0, 1\n-1, 2\n', 'strictly increasing'),
+    ('0, 11\n', '|value| <= 10'),
+    ('0, nan\n', 'finite'),
+    ('0, 1\nfoo, 2\n', 'expected "t, value"'),
+    ('0, 1, 2\n', 'expected "t, value"'),
+    ('# nothing\n', 'no (t, value) points'),
+])
+def test_bad_profile_files_are_refused(tmp_path, text, problem):
+    path = tmp_path / 'bad.csv'
+    path.write_text(text)
+    with pytest.raises(ValueError, match=re.escape(problem)):
+        load_profile(str(path), 'brake_torque')
+
+
+def test_profile_checks():
+    with pytest.raises(ValueError, match='topic'):
+        check_profile(Profile('cmd_vel', (0.0,), (1.0,), 1.0), LIMITS)
+    with pytest.raises(ValueError, match='end'):
+        check_profile(Profile('omega_cmd', (0.0, 2.0), (1.0, 2.0), 1.0), LIMITS)
+    assert check_profile(Profile('omega_cmd', (0.0,), (50.0,), 5.0), LIMITS)
+
+
+@needs_rclpy
+@pytest.mark.parametrize('args, message', [
+    ([], 'one of the arguments --scenario --profile is required'),
+    (['--profile', 'omega_steps'], '--profile needs --topic'),
+    (['--scenario', 'transient_i', '--topic', 'omega_cmd'], 'a scenario plays brake_torque'),
+    (['--profile', 'no_such_file', '--topic', 'omega_cmd'], 'no such file'),
+])
+def test_command_line_errors(args, message, capsys):
+    from blade_osc.player_node import parse_args
+    with pytest.raises(SystemExit) as exit_info:
+        parse_args(args)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_command_line_error_exits_2_before_ros():
+    result = subprocess.run([sys.executable, '-m', 'blade_osc.player_node', '--profile',
+                             'omega_steps', '--ros-args', '-p', 'use_sim_time:=true'],
+                            capture_output=True, text=True, timeout=120, cwd=rp.REPO)
+    assert result.returncode == 2, result.stderr
+    assert '--profile needs --topic' in result.stderr and 'Traceback' not in result.stderr
+
+
+# --------------------------------------------------------------------------
+# The executable against a real simulator.
+
+def play(tmp_path, player_args, real_time_factor: float, check_sockets=None,
+         timeout: float = 60.0):
+    """A paused transient-I sim and a player; unpause once they are connected,
+    wait for the player to finish. Returns (the player's exit code, its log,
+    the sim's joint_states, the commands)."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    topic = '/omega_cmd' if 'omega_cmd' in player_args else '/brake_torque'
+    processes = rp.Processes()
+    probe = rp.Probe('player_test_probe')
+    try:
+        probe.watch(JointState, '/joint_states')
+        probe.watch(Float64, topic)
+        processes.start(rp.sim(tmp_path, 'transient_i', '-p', 'duration:=0.0',
+                               '-p', f'real_time_factor:={real_time_factor}'))
+        player = processes.start(rp.NodeProcess('player_node', player_args,
+                                                tmp_path / 'player.log'))
+        node = probe.node
+        rp.wait_until(lambda: node.count_subscribers('/clock') >= 1
+                      and node.count_publishers(topic) >= 1
+                      and node.count_subscribers(topic) >= 2,
+                      'the player and the sim to connect', rp.STARTUP_TIMEOUT,
+                      alive=processes.assert_alive)
+        # The graph shows the endpoints as this process discovered them: give
+        # the sim's /clock writer time to match the player's reader before t = 0.
+        time.sleep(1.0)
+        if check_sockets is not None:
+            assert check_sockets([p.pid for p in processes.items]), 'no UDP socket bound'
+        probe.unpause_sim()
+        code = player.wait(timeout)
+        time.sleep(0.5)  # the last command on its way to the probe
+        return (code, player.output(), probe.messages('/joint_states'),
+                [msg.data for msg in probe.messages(topic)])
+    finally:
+        probe.close()
+        processes.stop_all()
+
+
+def torque_switches(joints):
+    """(sim time, torque) each time the torque on the shaft changes. The
+    rotor's effort is J_z omega_dot = -torque while omega > 0."""
+    switches = []
+    for joint in joints:
+        torque = round(-joint.effort[0], 9)
+        if not switches or switches[-1][1] != torque:
+            switches.append((rp.stamp_s(joint.header.stamp), torque))
+    return switches
+
+
+@needs_rclpy
+def test_player_plays_a_brake_profile_in_sim_time(tmp_path):
+    code, log, joints, commands = play(
+        tmp_path, ['--profile', 'brake_pulses', '--topic', 'brake_torque'], real_time_factor=2.0)
+    assert code == 0, log
+    assert 'done: profile played' in log
+    switches = torque_switches(joints)
+    # The sim's own brake (transient I: 0.3 N*m) until the first command arrives.
+    assert [torque for _, torque in switches] == [0.3, 0.0, 1.0, -1.0, 0.0], switches
+    # Each value once when due, then again every 0.1 s of sim time (resend_period).
+    distinct = [v for i, v in enumerate(commands) if i == 0 or v != commands[i - 1]]
+    assert distinct == [0.0, 1.0, -1.0, 0.0] and 25 <= len(commands) <= 35, commands
+    start = switches[1][0]
+    for (t, _), planned in zip(switches[1:], (0.0, 1.0, 2.0, 3.0)):
+        # Each command lands at its time in the profile, give or take the
+        # round trip (0.5 s of sim time is 0.25 s of wall time here).
+        assert planned <= t - start + 0.005 and t - start <= planned + 0.5, switches
+    assert start < 1.0, 'the first command came late'
+
+
+@needs_rclpy
+def test_player_plays_a_scenario(tmp_path, assert_loopback_only):
+    code, log, joints, _ = play(tmp_path, ['--scenario', 'transient_iv'], real_time_factor=5.0,
+                                check_sockets=assert_loopback_only)
+    assert code == 0, log
+    switches = torque_switches(joints)
+    assert [torque for _, torque in switches] == [0.3, -0.3], switches  # spin-up
+    # Done after the scenario's 10 s of sim time, counted from the first /clock.
+    played = re.search(r'done: profile played from t = (\S+) to (\S+) s', log)
+    assert played, log
+    began, ended = map(float, played.groups())
+    assert began < 1.0 and 10.0 <= ended - began < 10.05
+
+
+@needs_rclpy
+def test_player_plays_omega_setpoints(tmp_path):
+    profile = tmp_path / 'omega.csv'
+    profile.write_text('t, omega\n0, 2.0\n1.5, 2.5\n')
+    code, log, joints, _ = play(tmp_path, ['--profile', str(profile), '--topic', 'omega_cmd'],
+                                real_time_factor=2.0)
+    assert code == 0, log
+    # The sim ramps to each setpoint at max_angular_accel = 1 rad/s^2: from
+    # 3 down to 2 rad/s in 1 s, holds 2 until the second setpoint, then rises.
+    t = np.array([rp.stamp_s(j.header.stamp) for j in joints])
+    omega = np.array([j.velocity[0] for j in joints])
+    # The rotor's effort is J_z omega_dot: -0.3 N*m under transient I's own
+    # brake, -1 N*m once the first setpoint arrived and the ramp began.
+    t0 = t[np.argmax([j.effort[0] == -1.0 for j in joints])] - 0.01
+    ramp = (t > t0 + 0.1) & (t < t0 + 0.9)
+    assert np.polyfit(t[ramp], omega[ramp], 1)[0] == pytest.approx(-1.0, abs=1e-6)
+    hold = (t > t0 + 1.05) & (t < t0 + 1.25)
+    assert hold.any() and np.all(omega[hold] == 2.0)
+    assert 2.0 < omega[-1] <= 2.5

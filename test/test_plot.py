@@ -1,0 +1,179 @@
+"""`plot`: the figures draw what simulate(), the closed form and a bag hold,
+and the PNG is a real image. No ROS: the bag is written with rosbags."""
+from __future__ import annotations
+
+import struct
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from blade_osc import plot
+from blade_osc.record import BagWriter, qos
+from blade_osc.scenarios import load_scenario
+from blade_osc.simulate import simulate
+
+PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+
+
+def png_size(path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE, 'not a PNG'
+    assert data[12:16] == b'IHDR' and data[-8:-4] == b'IEND', 'PNG without IHDR/IEND'
+    return struct.unpack('>II', data[16:24])
+
+
+def drawn(fig) -> dict:
+    """Every line on the figure: axes index -> list of (xdata, ydata)."""
+    return {i: [(np.asarray(line.get_xdata()), np.asarray(line.get_ydata()))
+                for line in ax.get_lines()] for i, ax in enumerate(fig.axes)}
+
+
+def assert_each_curve_is_drawn(fig, curves):
+    lines = drawn(fig)
+    panel_axes = dict(zip(plot.PANELS, range(3)))
+    for curve in curves:
+        assert any(np.array_equal(x, curve.t) and np.array_equal(y, curve.y)
+                   for x, y in lines[panel_axes[curve.panel]]), (curve.panel, curve.label)
+    assert sum(map(len, lines.values())) == len(curves)
+
+
+@pytest.fixture(scope='module')
+def transient_iv():
+    return plot.build(None, 'transient_iv')
+
+
+def test_scenario_figure_draws_simulate_for_four_dampings(transient_iv):
+    fig, curves = transient_iv
+    assert_each_curve_is_drawn(fig, curves)
+    scenario = load_scenario('transient_iv')
+    runs = [c for c in curves if c.source == 'simulate']
+    assert len(runs) == 3 * len(plot.DAMPINGS)
+    for damping, (x, r_y, path) in zip(plot.DAMPINGS, zip(*[iter(runs)] * 3)):
+        trajectory = simulate(scenario.params.replace(damping=damping), scenario.duration)
+        assert (x.panel, r_y.panel, path.panel) == plot.PANELS
+        assert np.array_equal(x.t, trajectory.t) and np.array_equal(x.y, trajectory.x)
+        assert np.array_equal(r_y.y, trajectory.R_y)
+        # The path: rho = |x| at the rod's angle (the far half when x < 0).
+        assert np.array_equal(path.y, np.abs(trajectory.x))
+        assert np.allclose(np.cos(path.t) * path.y, np.cos(trajectory.theta) * trajectory.x)
+        assert f'leaves the rod at {trajectory.t_exit:.3f} s' in x.label  # IV leaves it
+
+
+def test_closed_form_markers_agree_with_simulate(transient_iv):
+    _, curves = transient_iv
+    runs = {(c.panel, c.label): c for c in curves if c.source == 'simulate'}
+    markers = [c for c in curves if c.source == 'closed_form']
+    assert len(markers) == 3 * len(plot.DAMPINGS)
+    for marker in markers:
+        assert marker.t.size <= 200  # mpmath is slow
+        if marker.panel == 'path':
+            continue
+        run = runs[(marker.panel, marker.label)]
+        assert marker.t[-1] == run.t[-1]  # ends where the bead leaves the rod
+        scale = np.max(np.abs(run.y))
+        assert np.max(np.abs(marker.y - np.interp(marker.t, run.t, run.y))) < 1e-4 * scale
+
+
+def test_limits_are_drawn(transient_iv):
+    _, curves = transient_iv
+    limits = {(c.panel, float(c.y[0])) for c in curves if c.source == 'limit'}
+    assert limits == {('x', 1.0), ('x', -1.0), ('R_y', 10.0), ('R_y', -10.0), ('path', 1.0)}
+
+
+def test_axes_are_labelled_with_units(transient_iv):
+    fig, _ = transient_iv
+    x_axes, r_axes, _ = fig.axes
+    assert (x_axes.get_xlabel(), x_axes.get_ylabel()) == ('t [s]', 'x [m]')
+    assert (r_axes.get_xlabel(), r_axes.get_ylabel()) == ('t [s]', '$R_y$ [N]')
+
+
+def test_png_is_written_and_valid(transient_iv, tmp_path):
+    import matplotlib.image
+    fig, _ = transient_iv
+    path = tmp_path / 'iv.png'
+    plot.write_png(fig, path)
+    assert png_size(path) == (1300, 750)
+    assert path.stat().st_size > 30_000
+    pixels = matplotlib.image.imread(path)
+    assert pixels.shape[:2] == (750, 1300) and pixels.std() > 0.05  # something is drawn
+
+
+def test_forced_case_is_its_own_damping():
+    _, curves = plot.build(None, 'forced')
+    runs = [c for c in curves if c.source == 'simulate']
+    assert [c.panel for c in runs] == list(plot.PANELS)
+    assert 'damping 1 N*s/m' in runs[0].label
+
+
+# --------------------------------------------------------------------------
+# Bags
+
+def write_bag(path, trajectory, every: int = 10):
+    """A bag like `record` writes, from a simulate() trajectory, at 100 Hz."""
+    bag = BagWriter(path)
+    types = bag.types.types
+    Time, Header = types['builtin_interfaces/msg/Time'], types['std_msgs/msg/Header']
+    Vector3 = types['geometry_msgs/msg/Vector3']
+    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState', [qos(True, False)])
+    bag.add_topic('/reaction_wrench', 'geometry_msgs/msg/WrenchStamped', [qos(True, False)])
+    for k in range(0, trajectory.t.size, every):
+        ns = round(trajectory.t[k] * 1e9)
+        header = Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id='')
+        joint = types['sensor_msgs/msg/JointState'](
+            header=header, name=['rotor_joint', 'bead_joint', 'lift_joint'],
+            position=np.array([trajectory.theta[k], trajectory.x[k], trajectory.z[k]]),
+            velocity=np.array([trajectory.omega[k], trajectory.xdot[k], trajectory.zdot[k]]),
+            effort=np.zeros(3))
+        wrench = types['geometry_msgs/msg/WrenchStamped'](
+            header=Header(stamp=header.stamp, frame_id='rod'),
+            wrench=types['geometry_msgs/msg/Wrench'](
+                force=Vector3(x=0.0, y=trajectory.R_y[k], z=trajectory.R_z[k]),
+                torque=Vector3(x=0.0, y=0.0, z=0.0)))
+        for topic, msg in (('/joint_states', joint), ('/reaction_wrench', wrench)):
+            bag.write(topic, ns, bytes(bag.types.serialize_cdr(msg, msg.__msgtype__)))
+    bag.close()
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    scenario = load_scenario('transient_i')
+    trajectory = simulate(scenario.params, 3.0)
+    path = tmp_path_factory.mktemp('bags') / 'run'
+    write_bag(path, trajectory)
+    return path, trajectory
+
+
+def test_bag_figure_draws_the_messages(bag):
+    path, trajectory = bag
+    fig, curves = plot.build(str(path), None)
+    assert_each_curve_is_drawn(fig, curves)
+    by_panel = {c.panel: c for c in curves if c.source == 'bag'}
+    sampled = slice(0, None, 10)
+    assert np.allclose(by_panel['x'].t, trajectory.t[sampled], rtol=0, atol=1e-9)  # header stamps
+    assert np.array_equal(by_panel['x'].y, trajectory.x[sampled])
+    assert np.array_equal(by_panel['R_y'].y, trajectory.R_y[sampled])
+    assert np.array_equal(by_panel['path'].y, np.abs(trajectory.x[sampled]))
+
+
+def test_bag_with_the_scenario_closed_form(bag):
+    path, trajectory = bag
+    _, curves = plot.build(str(path), 'transient_i')
+    marker = next(c for c in curves if c.source == 'closed_form' and c.panel == 'x')
+    assert marker.t[-1] == pytest.approx(3.0)  # as long as the bag's run
+    assert np.max(np.abs(marker.y - np.interp(marker.t, trajectory.t, trajectory.x))) < 1e-5
+
+
+def test_command_line(bag, tmp_path, capsys):
+    path, _ = bag
+    out = tmp_path / 'bag.png'
+    result = subprocess.run([sys.executable, '-m', 'blade_osc.plot', str(path), '-o', str(out)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert png_size(out) == (1300, 750)
+    plot.main(['--scenario', 'transient_v', '-o', str(tmp_path / 'v.png')])
+    assert png_size(tmp_path / 'v.png') == (1300, 750)
+    with pytest.raises(SystemExit) as exit_info:
+        plot.main(['-o', str(tmp_path / 'x.png')])
+    assert exit_info.value.code == 2 and 'give a bag directory' in capsys.readouterr().err
