@@ -23,6 +23,7 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/urdf', glob('urdf/*.urdf')),
+        ('share/' + package_name + '/config/profiles', glob('config/profiles/*.csv')),
         ('share/' + package_name + '/config/scenarios', glob('config/scenarios/*.yaml')),
     ],
     install_requires=['setuptools'],
@@ -36,7 +37,13 @@ setup(
         'console_scripts': [
             'sim = blade_osc.sim_node:main',
             'monitor = blade_osc.monitor_node:main',
+            'sim_lifecycle = blade_osc.sim_node:lifecycle_main',
+            'monitor_lifecycle = blade_osc.monitor_node:lifecycle_main',
             'rig = blade_osc.rig:main',
+            'player = blade_osc.player_node:main',
+            'governor = blade_osc.governor_node:main',
+            'record = blade_osc.record_node:main',
+            'plot = blade_osc.plot:main',
         ],
     },
 )

@@ -1,6 +1,7 @@
 """blade_monitor: the rig's safety monitor over ROS 2 (executable `monitor`).
 
 A thin adapter: the levels, the interlock and the forecast are in safety.py.
+The same node as a lifecycle node: executable `monitor_lifecycle` (README: Managed bring-up).
 
 Topics (relative names, like the simulator's; reliable, depth 10):
   subscribes  joint_states     sensor_msgs/JointState      the state (rotor, bead, lift joints)
@@ -30,13 +31,14 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
-from .node_runtime import ConfigError, declare_checked, run_node
+from .node_runtime import ConfigError, Entities, Managed, declare_checked, run_node
 from .params import FIELDS, RigParams
 from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor
 from .scenarios import config_dir, read_ros_parameters
@@ -56,10 +58,17 @@ def sim_time_of(stamp) -> float:
     return stamp.sec + 1e-9 * stamp.nanosec
 
 
-class MonitorNode(Node):
-    def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
+class MonitorSteps(Entities):
+    """The monitor's construction in the steps of a managed node: MonitorNode
+    runs _configure() and _activate() in its constructor, MonitorLifecycleNode
+    on the lifecycle transitions. While inactive the inputs still reach the
+    core (so freshness is right at activation) but nothing is assessed,
+    published or braked."""
+    active = False
+
+    def _configure(self) -> None:
         self._ready = False
+        self._entities = []
         self._declare_all()
         try:
             config = MonitorConfig.from_values(
@@ -73,28 +82,48 @@ class MonitorNode(Node):
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
-        self.safe_pub = self.create_publisher(Bool, '~/safe', latched)
-        self.brake_pub = self.create_publisher(Float64, 'brake_torque', reliable)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, reliable)
-        self.create_subscription(WrenchStamped, 'reaction_wrench', self._on_reaction, reliable)
-        self.create_subscription(Float64, 'brake_torque',
-                                 lambda msg: self._on_command('brake_torque', msg.data), reliable)
-        self.create_subscription(Float64, 'omega_cmd',
-                                 lambda msg: self._on_command('omega_cmd', msg.data), reliable)
-        self.create_service(Trigger, '~/reset', self._on_reset)
-        self.add_on_set_parameters_callback(self._check_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.diagnostics_pub = self._publisher(DiagnosticArray, '/diagnostics', reliable)
+        self.safe_pub = self._publisher(Bool, '~/safe', latched)
+        self.brake_pub = self._publisher(Float64, 'brake_torque', reliable)
+        own = self._own
+        own(self.create_subscription(JointState, 'joint_states', self._on_joint_states, reliable))
+        own(self.create_subscription(WrenchStamped, 'reaction_wrench', self._on_reaction,
+                                     reliable))
+        own(self.create_subscription(Float64, 'brake_torque',
+                                     lambda msg: self._on_command('brake_torque', msg.data),
+                                     reliable))
+        own(self.create_subscription(Float64, 'omega_cmd',
+                                     lambda msg: self._on_command('omega_cmd', msg.data),
+                                     reliable))
+        own(self.create_service(Trigger, '~/reset', self._on_reset))
+        if not getattr(self, '_parameter_callbacks_added', False):
+            self.add_on_set_parameters_callback(self._check_parameters)
+            self.add_post_set_parameters_callback(self._apply_parameters)
+            self._parameter_callbacks_added = True
         self._ready = True
 
+    def _activate(self) -> None:
         steady = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
-        self.create_timer(TICK_PERIOD, self._on_tick, clock=steady)
-        self.create_timer(DIAGNOSTICS_PERIOD, lambda: self._evaluate(publish=True), clock=steady)
+        self._timers_made = [
+            self.create_timer(TICK_PERIOD, self._on_tick, clock=steady),
+            self.create_timer(DIAGNOSTICS_PERIOD, lambda: self._evaluate(publish=True),
+                              clock=steady)]
+        self.active = True
+        self._levels = self._safe = None  # publish both at once
         self._evaluate(publish=True)
+        config = self.core.config
         self.get_logger().info(
             f'monitoring: L = {config.rig.half_length:g} m, warn at {config.warn_fraction:g}, '
             f'ry_limit {config.ry_limit:g} N, stale after {config.stale_timeout:g} s, '
             f'interlock {config.interlock}, forecast {config.forecast_horizon:g} s')
+
+    def _deactivate(self) -> None:
+        for timer in self._timers_made:
+            self.destroy_timer(timer)
+        self._timers_made = []
+        self.active = False
+        self.get_logger().info('monitor inactive: nothing assessed or published')
+
 
     # -- parameters -------------------------------------------------------
     def _declare_all(self) -> None:
@@ -183,6 +212,8 @@ class MonitorNode(Node):
     def _evaluate(self, publish: bool = False) -> None:
         """Assess now; publish the diagnostics if asked or if a level changed,
         ~/safe if it changed, and brake if the interlock just latched."""
+        if not self.active:
+            return
         assessment = self.core.assess(time.monotonic())
         if assessment.tripped:
             self._brake()
@@ -216,8 +247,26 @@ class MonitorNode(Node):
         return response
 
 
+class MonitorNode(MonitorSteps, Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._configure()
+        self._activate()
+
+
+class MonitorLifecycleNode(Managed, MonitorSteps, LifecycleNode):
+    """blade_monitor as a managed node (executable `monitor_lifecycle`)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+
+
 def main(args=None):
     raise SystemExit(run_node(MonitorNode, args))
+
+
+def lifecycle_main(args=None):
+    raise SystemExit(run_node(MonitorLifecycleNode, args))
 
 
 if __name__ == '__main__':

@@ -52,6 +52,8 @@ def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> No
         raise ConfigError(f'unknown parameter(s) {", ".join(unknown)}; known: '
                           f'{", ".join(sorted(specs))}')
     for name, (value, description, bounds, read_only) in specs.items():
+        if node.has_parameter(name):
+            continue  # a lifecycle node configured again keeps its parameters
         try:
             node.declare_parameter(name, value,
                                    descriptor(name, description, bounds, read_only, value))
@@ -60,6 +62,85 @@ def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> No
                               f'expected a value like {value!r}') from None
         except (InvalidParameterValueException, ParameterException) as error:
             raise ConfigError(f'parameter {name}: {error}') from None
+
+
+class Entities:
+    """Records what a node's construction makes (self._entities, a list the
+    construction starts), so that a lifecycle cleanup can destroy it."""
+
+    def _own(self, entity):
+        self._entities.append(entity)
+        return entity
+
+    def _publisher(self, *args):
+        return self._own(self.create_publisher(*args))
+
+
+class Managed:
+    """The lifecycle callbacks of a LifecycleNode over the steps that the plain
+    node runs in its constructor: _configure() (raises ConfigError; makes its
+    publishers with _publisher() and records the rest with _own()),
+    _activate() and _deactivate(). Listed before the steps' mixin and
+    LifecycleNode: class X(Managed, Steps, LifecycleNode)."""
+    active = False
+    _entities = ()
+
+    def _publisher(self, *args):
+        # Publishes only while active (rclpy enables it in on_activate).
+        return self._own(self.create_lifecycle_publisher(*args))
+
+    def on_configure(self, state):
+        from rclpy.lifecycle import TransitionCallbackReturn
+        try:
+            self._configure()
+        except ConfigError as error:
+            self.get_logger().error(f'configure failed: {error}')
+            self._release()
+            return TransitionCallbackReturn.FAILURE
+        self.get_logger().info('configured')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state):
+        result = super().on_activate(state)  # enables the lifecycle publishers first
+        self._activate()
+        return result
+
+    def on_deactivate(self, state):
+        self._deactivate()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state):
+        self._release()
+        self.get_logger().info('cleaned up: unconfigured')
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state):
+        from rclpy.lifecycle import TransitionCallbackReturn
+        if self.active:
+            self._deactivate()
+            super().on_deactivate(state)
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        from rclpy.lifecycle.publisher import LifecyclePublisher
+        from rclpy.publisher import Publisher
+        from rclpy.service import Service
+        from rclpy.subscription import Subscription
+        from rclpy.timer import Timer
+        entities, self._entities = list(self._entities), []
+        for entity in entities:
+            if isinstance(entity, LifecyclePublisher):
+                self.destroy_lifecycle_publisher(entity)
+            elif isinstance(entity, Publisher):
+                self.destroy_publisher(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            elif isinstance(entity, Service):
+                self.destroy_service(entity)
+            elif isinstance(entity, Timer):
+                self.destroy_timer(entity)
+        self._ready = False
 
 
 def make_executor(kind: str = 'events'):

@@ -14,6 +14,7 @@ Topics (relative names, so a namespace or remapping moves them together):
               /diagnostics     diagnostic_msgs/DiagnosticArray  1 Hz and on a level change
 Services: ~/reset (Trigger), ~/pause (SetBool), ~/step (Trigger, only while paused).
 The README documents the parameters, efforts, QoS and what applies when.
+The same node as a lifecycle node: executable `sim_lifecycle` (README: Managed bring-up).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -33,7 +35,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
 from .emulator import END_STOPS, Emulator, Faults, Limits
-from .node_runtime import ConfigError, declare_checked, run_node
+from .node_runtime import ConfigError, Entities, Managed, declare_checked, run_node
 from .pacing import Pacer
 from .params import FIELDS, RigParams
 from .scenarios import config_dir, read_ros_parameters
@@ -93,10 +95,19 @@ def stamp_of(step_count: int, integration_rate: int) -> Time:
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
-class SimNode(Node):
-    def __init__(self, **kwargs):
-        super().__init__('blade_sim', **kwargs)
+class SimRig(Entities):
+    """The simulator's construction in the steps of a managed node: SimNode
+    runs _configure() and _activate() in its constructor, SimLifecycleNode on
+    the lifecycle transitions."""
+    timer = None
+    diagnostics_timer = None
+    active = False
+
+    def _configure(self) -> None:
+        """Read and check the parameters (ConfigError says which and why), build
+        the rig and its publishers, subscriptions and services."""
         self._ready = False
+        self._entities = []
         self._declare_all()
         get = self._value
         rate = get('integration_rate')
@@ -125,16 +136,17 @@ class SimNode(Node):
         self._refusals_since_log = 0
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.joint_pub = self.create_publisher(JointState, 'joint_states', reliable)
-        self.wrench_pub = self.create_publisher(WrenchStamped, 'reaction_wrench', reliable)
-        self.diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
-        self.clock_pub = (self.create_publisher(Clock, '/clock', reliable)
+        self.joint_pub = self._publisher(JointState, 'joint_states', reliable)
+        self.wrench_pub = self._publisher(WrenchStamped, 'reaction_wrench', reliable)
+        self.diagnostics_pub = self._publisher(DiagnosticArray, '/diagnostics', reliable)
+        self.clock_pub = (self._publisher(Clock, '/clock', reliable)
                           if get('publish_clock') else None)
-        self.create_subscription(Float64, 'brake_torque', self._on_brake_torque, reliable)
-        self.create_subscription(Float64, 'omega_cmd', self._on_omega_cmd, reliable)
-        self.create_service(Trigger, '~/reset', self._on_reset)
-        self.create_service(SetBool, '~/pause', self._on_pause)
-        self.create_service(Trigger, '~/step', self._on_step)
+        self._own(self.create_subscription(Float64, 'brake_torque', self._on_brake_torque,
+                                           reliable))
+        self._own(self.create_subscription(Float64, 'omega_cmd', self._on_omega_cmd, reliable))
+        self._own(self.create_service(Trigger, '~/reset', self._on_reset))
+        self._own(self.create_service(SetBool, '~/pause', self._on_pause))
+        self._own(self.create_service(Trigger, '~/step', self._on_step))
 
         # Messages are built once and refilled: this runs up to 1 kHz.
         self.joint_msg = JointState(name=list(JOINT_NAMES))
@@ -142,22 +154,42 @@ class SimNode(Node):
         self.wrench_msg.header.frame_id = 'rod'
         self.clock_msg = Clock()
 
-        self.add_on_set_parameters_callback(self._check_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        self._ready = True
-        self.timer = self.create_timer(self._wakeup_period(), self._on_wakeup,
-                                       clock=rclpy.clock.Clock(
-                                           clock_type=rclpy.clock.ClockType.STEADY_TIME))
-        self.diagnostics_timer = self.create_timer(
-            1.0, self._publish_diagnostics,
-            clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
-        self.pacer.start(time.monotonic_ns(), 0)
+        if not getattr(self, '_parameter_callbacks_added', False):
+            self.add_on_set_parameters_callback(self._check_parameters)
+            self.add_post_set_parameters_callback(self._apply_parameters)
+            self._parameter_callbacks_added = True
         self._published_step = None
-        if not self.paused:
+        self._ready = True
+
+    def _activate(self) -> None:
+        """Start the clock (from the current sim time) and the publishing."""
+        steady = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
+        self.timer = self.create_timer(self._wakeup_period(), self._on_wakeup, clock=steady)
+        self.diagnostics_timer = self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.active = True
+        self.pacer.start(time.monotonic_ns(), self.emulator.step_count)
+        if not self.paused and self._published_step != self.emulator.step_count:
             self._publish_state()
         self.get_logger().info(
-            f'rig running: {rate} Hz integration, {publish_rate} Hz publishing, '
+            f'rig running: {self.integration_rate} Hz integration, '
+            f'{self.integration_rate // self.steps_per_publish} Hz publishing, '
             f'real_time_factor {self.pacer.real_time_factor}')
+
+    def _deactivate(self) -> None:
+        """Stop the clock: sim time stays where it is until _activate()."""
+        self.destroy_timer(self.timer)
+        self.destroy_timer(self.diagnostics_timer)
+        self.timer = self.diagnostics_timer = None
+        self.active = False
+        self.get_logger().info(f'rig inactive: sim time frozen at t = {self.emulator.t:.6f} s')
+
+    def _refused_inactive(self, response):
+        """The response of a service that would run the rig while inactive, else None."""
+        if self.active:
+            return None
+        response.success, response.message = False, 'refused: the node is not active'
+        return response
+
 
     def _wakeup_period(self) -> float:
         """Wall-clock period of the loop: one publish period of sim time, but
@@ -219,7 +251,8 @@ class SimNode(Node):
             elif change.name == 'real_time_factor':
                 self.pacer.set_real_time_factor(time.monotonic_ns(), self.emulator.step_count,
                                                 change.value)
-                self.timer.timer_period_ns = int(1e9 * self._wakeup_period())
+                if self.timer is not None:
+                    self.timer.timer_period_ns = int(1e9 * self._wakeup_period())
             elif change.name == 'max_catch_up':
                 self.pacer.max_catch_up = max(1, round(change.value * self.integration_rate))
             elif change.name == 'command_timeout':
@@ -334,6 +367,8 @@ class SimNode(Node):
 
     # -- services ---------------------------------------------------------------
     def _on_reset(self, request, response):
+        if not self.active:
+            return self._refused_inactive(response)
         self.emulator.reset()
         self.halt_reason = None
         self.pacer.start(time.monotonic_ns(), 0)
@@ -343,6 +378,8 @@ class SimNode(Node):
         return response
 
     def _on_pause(self, request, response):
+        if not self.active:
+            return self._refused_inactive(response)
         if not request.data and self.paused:
             self.pacer.start(time.monotonic_ns(), self.emulator.step_count)
             if self._published_step != self.emulator.step_count:
@@ -353,6 +390,8 @@ class SimNode(Node):
         return response
 
     def _on_step(self, request, response):
+        if not self.active:
+            return self._refused_inactive(response)
         if not self.paused:
             response.success, response.message = False, 'refused: ~/step works only while paused'
             return response
@@ -414,8 +453,28 @@ class SimNode(Node):
         self._last_level = status.level
 
 
+class SimNode(SimRig, Node):
+    def __init__(self, **kwargs):
+        super().__init__('blade_sim', **kwargs)
+        self._configure()
+        self._activate()
+
+
+class SimLifecycleNode(Managed, SimRig, LifecycleNode):
+    """blade_sim as a managed node (executable `sim_lifecycle`): configure reads
+    and checks the parameters, activate starts the clock and the publishing,
+    deactivate freezes both, cleanup releases everything."""
+
+    def __init__(self, **kwargs):
+        super().__init__('blade_sim', **kwargs)
+
+
 def main(args=None):
     raise SystemExit(run_node(SimNode, args))
+
+
+def lifecycle_main(args=None):
+    raise SystemExit(run_node(SimLifecycleNode, args))
 
 
 if __name__ == '__main__':

@@ -1,0 +1,261 @@
+"""Managed bring-up: `sim_lifecycle` and `monitor_lifecycle` as processes,
+driven through ~/change_state and ~/get_state, and what each state publishes.
+
+DDS stays on loopback: conftest set the environment before rclpy was imported
+and the processes inherit it (ros_processes checks; assert_loopback_only too).
+"""
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import ros_processes as rp
+
+pytestmark = pytest.mark.skipif(importlib.util.find_spec('rclpy') is None,
+                                reason='rclpy not installed')
+
+PERIOD = 0.01  # s of sim time: the default publish_rate, 100 Hz
+
+
+class LifecycleProcess(rp.NodeProcess):
+    """A lifecycle executable (`<module>:lifecycle_main`, as `sim_lifecycle`
+    and `monitor_lifecycle` run it), output to a log file."""
+
+    def __init__(self, module: str, args, log_path):
+        self.command = [sys.executable, '-c',
+                        f'from blade_osc.{module} import lifecycle_main; lifecycle_main()',
+                        *args]
+        self.name = f'{module} (lifecycle)'
+        self.log_path = log_path
+        self._log = open(log_path, 'wb')
+        self.proc = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=self._log,
+                                     stderr=subprocess.STDOUT, cwd=rp.REPO,
+                                     env=dict(os.environ, PYTHONUNBUFFERED='1'))
+        self.pid = self.proc.pid
+
+
+class Lifecycle:
+    """Clients of one node's ~/change_state and ~/get_state, on the probe's node."""
+
+    def __init__(self, probe: rp.Probe, node: str):
+        from lifecycle_msgs.srv import ChangeState, GetState
+        self.ChangeState, self.GetState = ChangeState, GetState
+        self.change = probe.node.create_client(ChangeState, f'/{node}/change_state')
+        self.get = probe.node.create_client(GetState, f'/{node}/get_state')
+        self.node = node
+
+    def wait_for_services(self, process) -> None:
+        for client in (self.change, self.get):
+            rp.wait_until(lambda client=client: client.service_is_ready(),
+                          f'{client.srv_name}', rp.STARTUP_TIMEOUT, alive=process.assert_alive)
+
+    @staticmethod
+    def call(client, request, timeout: float = rp.TIMEOUT):
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout):
+            raise AssertionError(f'{client.srv_name}: no response within {timeout} s')
+        return future.result()
+
+    def transition(self, transition_id: int) -> bool:
+        request = self.ChangeState.Request()
+        request.transition.id = transition_id
+        return self.call(self.change, request).success
+
+    def state(self) -> str:
+        return self.call(self.get, self.GetState.Request()).current_state.label
+
+
+def count_stable(probe, topic: str, settle: float = 0.3) -> int:
+    """The number of messages on `topic` once none is in flight any more."""
+    time.sleep(settle)
+    return len(probe.messages(topic))
+
+
+def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
+    from lifecycle_msgs.msg import Transition
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+    started = time.monotonic()
+    processes = rp.Processes()
+    probe = None
+    try:
+        sim = processes.start(LifecycleProcess('sim_node', ['--ros-args'], tmp_path / 'sim.log'))
+        probe = rp.Probe('lifecycle_probe')
+        probe.watch(JointState, '/joint_states')
+        probe.watch(Clock, '/clock')
+        step = probe.node.create_client(Trigger, '/blade_sim/step')
+        life = Lifecycle(probe, 'blade_sim')
+        life.wait_for_services(sim)
+        assert life.state() == 'unconfigured'
+        assert probe.node.count_publishers('/joint_states') == 0
+
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.state() == 'inactive'
+        # Matched, so that "nothing arrives" means nothing was published.
+        rp.wait_until(lambda: probe.node.count_publishers('/joint_states') >= 1,
+                      'the joint_states publisher', alive=sim.assert_alive)
+        rp.wait_until(lambda: step.service_is_ready(), '/blade_sim/step', alive=sim.assert_alive)
+        refused = Lifecycle.call(step, Trigger.Request())
+        assert not refused.success and 'not active' in refused.message
+        time.sleep(0.7)
+        assert probe.messages('/joint_states') == [] and probe.messages('/clock') == []
+
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        assert life.state() == 'active'
+        active_from = time.monotonic()
+        rp.wait_until(lambda: len(probe.messages('/joint_states')) >= 60,
+                      '60 joint_states while active', alive=sim.assert_alive)
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        active_for = time.monotonic() - active_from
+        assert life.state() == 'inactive'
+        first_run = count_stable(probe, '/joint_states')
+        stamps = [rp.stamp_s(m.header.stamp) for m in probe.messages('/joint_states')]
+        # Sim time advanced from 0, and no faster than the wall clock (real_time_factor
+        # 1; a starved process may fall behind, so no lower bound but the count).
+        assert stamps[0] == 0.0 and stamps == sorted(stamps)
+        assert 0.59 <= stamps[-1] <= active_for + 0.2
+        time.sleep(1.0)
+        assert len(probe.messages('/joint_states')) == first_run, 'published while inactive'
+        frozen_at = stamps[-1]
+
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        rp.wait_until(lambda: len(probe.messages('/joint_states')) >= first_run + 30,
+                      '30 more joint_states after activating again', alive=sim.assert_alive)
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        samples = probe.messages('/joint_states')[:count_stable(probe, '/joint_states')]
+        stamps = [rp.stamp_s(m.header.stamp) for m in samples]
+        # Continues from where it was: the next sample is the next publish
+        # instant after the frozen one (not 1 s later), none missing or repeated.
+        assert stamps[first_run] == pytest.approx(frozen_at + PERIOD, abs=1e-9)
+        steps = [round((b - a) / PERIOD, 6) for a, b in zip(stamps, stamps[1:])]
+        assert set(steps) == {1.0}, 'joint_states not at every publish instant'
+        clocks = [rp.stamp_s(m.clock) for m in probe.messages('/clock')]
+        assert clocks == sorted(clocks) and clocks[-1] == pytest.approx(stamps[-1], abs=1e-9)
+
+        assert life.transition(Transition.TRANSITION_CLEANUP)
+        assert life.state() == 'unconfigured'
+        rp.wait_until(lambda: probe.node.count_publishers('/joint_states') == 0,
+                      'the joint_states publisher destroyed by cleanup', alive=sim.assert_alive)
+        assert not step.wait_for_service(timeout_sec=0.5) or not step.service_is_ready()
+        # Configured again (the parameters stay declared), then shut down.
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.state() == 'inactive'
+        sockets = assert_loopback_only([sim.pid])
+        assert sockets, 'the sim has no UDP socket: is DDS up?'
+        assert life.transition(Transition.TRANSITION_INACTIVE_SHUTDOWN)
+        assert life.state() == 'finalized'
+        log = sim.output()
+        assert 'configured' in log and 'rig inactive: sim time frozen' in log
+        assert 'Traceback' not in log
+    finally:
+        if probe is not None:
+            probe.close()
+        processes.stop_all()
+    assert time.monotonic() - started < 60
+
+
+def test_sim_configure_fails_on_bad_parameters(tmp_path):
+    from lifecycle_msgs.msg import Transition
+    processes = rp.Processes()
+    probe = None
+    try:
+        # Both at once: each start costs seconds of imports.
+        rate = processes.start(LifecycleProcess(
+            'sim_node', ['--ros-args', '-p', 'publish_rate:=300'], tmp_path / 'rate.log'))
+        x0 = processes.start(LifecycleProcess(
+            'sim_node', ['--ros-args', '-r', '__node:=blade_sim_x0', '-p', 'x0:=1.5'],
+            tmp_path / 'x0.log'))
+        probe = rp.Probe('lifecycle_fail_probe')
+        for process, node, reason in (
+                (rate, 'blade_sim', 'publish_rate = 300 Hz must divide integration_rate'),
+                (x0, 'blade_sim_x0', 'x0 = 1.5 m: must satisfy |x0| < half_length')):
+            life = Lifecycle(probe, node)
+            life.wait_for_services(process)
+            assert not life.transition(Transition.TRANSITION_CONFIGURE)
+            assert life.state() == 'unconfigured'
+            rp.wait_until(lambda: 'configure failed: ' in process.output(), 'the log')
+            assert reason in process.output()
+            # Refused, not broken: configure can be tried again (and fails again).
+            assert not life.transition(Transition.TRANSITION_CONFIGURE)
+            assert life.state() == 'unconfigured'
+            process.assert_alive()
+            assert 'Traceback' not in process.output()
+    finally:
+        if probe is not None:
+            probe.close()
+        processes.stop_all()
+
+
+def monitor_statuses(probe) -> list:
+    """The monitor's diagnostics (the sim publishes on /diagnostics too)."""
+    return [array for array in probe.messages('/diagnostics')
+            if any(s.name.startswith('blade_monitor') for s in array.status)]
+
+
+def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_only):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from lifecycle_msgs.msg import Transition
+    from std_msgs.msg import Bool
+    processes = rp.Processes()
+    probe = None
+    try:
+        # A plain sim feeds it, so an active monitor would have changes to publish.
+        sim = processes.start(rp.NodeProcess('sim_node', ['--ros-args'], tmp_path / 'sim.log'))
+        monitor = processes.start(LifecycleProcess('monitor_node', ['--ros-args'],
+                                                   tmp_path / 'monitor.log'))
+        probe = rp.Probe('lifecycle_monitor_probe')
+        probe.watch(DiagnosticArray, '/diagnostics')
+        probe.watch(Bool, '/blade_monitor/safe')
+        life = Lifecycle(probe, 'blade_monitor')
+        life.wait_for_services(monitor)
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.state() == 'inactive'
+        rp.wait_until(lambda: probe.node.count_publishers('/blade_monitor/safe') >= 1,
+                      'the ~/safe publisher', alive=processes.assert_alive)
+        rp.wait_until(lambda: probe.node.count_subscribers('/joint_states') >= 1,
+                      'the monitor subscribed to joint_states', rp.STARTUP_TIMEOUT,
+                      alive=processes.assert_alive)
+        rp.wait_until(lambda: len(probe.messages('/diagnostics')) >= 1,
+                      'the sim running', rp.STARTUP_TIMEOUT, alive=processes.assert_alive)
+        time.sleep(1.5)  # more than the monitor's 1 Hz diagnostics period
+        assert monitor_statuses(probe) == [] and probe.messages('/blade_monitor/safe') == []
+
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        assert life.state() == 'active'
+        # Fed by a running sim: safe once the data is fresh.
+        rp.wait_until(lambda: any(m.data for m in probe.messages('/blade_monitor/safe')),
+                      '~/safe true', alive=processes.assert_alive)
+        rp.wait_until(lambda: len(monitor_statuses(probe)) >= 2,
+                      'the monitor diagnostics', alive=processes.assert_alive)
+
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        assert life.state() == 'inactive'
+        time.sleep(0.3)  # what was in flight
+        before = (len(monitor_statuses(probe)), len(probe.messages('/blade_monitor/safe')))
+        time.sleep(1.5)
+        assert (len(monitor_statuses(probe)),
+                len(probe.messages('/blade_monitor/safe'))) == before, 'published while inactive'
+
+        assert life.transition(Transition.TRANSITION_ACTIVATE)  # publishes ~/safe again at once
+        rp.wait_until(lambda: len(probe.messages('/blade_monitor/safe')) > before[1],
+                      '~/safe after activating again', alive=processes.assert_alive)
+        assert probe.messages('/blade_monitor/safe')[-1].data
+        assert assert_loopback_only([sim.pid, monitor.pid])
+        # Shut down from active (the sim test shuts down from inactive): all released.
+        assert life.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)
+        assert life.state() == 'finalized'
+        rp.wait_until(lambda: probe.node.count_publishers('/blade_monitor/safe') == 0,
+                      'the ~/safe publisher destroyed by shutdown', alive=processes.assert_alive)
+        assert 'Traceback' not in monitor.output()
+    finally:
+        if probe is not None:
+            probe.close()
+        processes.stop_all()
