@@ -160,7 +160,7 @@ def bench_max_rtf(short: bool) -> dict:
     sustained, trials = 0.0, []
     for factor in (5, 10, 20, 50, 100, 200):
         run = run_loop(sim_command('events', 'publish_rate:=100', 'publish_clock:=true',
-                                   f'real_time_factor:={factor}'),
+                                   f'real_time_factor:={float(factor)}'),
                        seconds, warmup=2.0, commands=False)
         ok = run.get('overruns', 1) == 0 and run.get('catch_up_throttled', 1) == 0
         trials.append({'real_time_factor': factor, 'overruns': run.get('overruns'),

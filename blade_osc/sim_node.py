@@ -59,7 +59,8 @@ SIM_PARAMETERS = {
     'start_paused': (False, 'start paused (call ~/pause with false to run), so that '
                      'subscribers can connect before t = 0', None, True),
     'publish_clock': (True, 'publish /clock with the sim time', None, True),
-    'max_catch_up': (0.1, 'most sim time integrated in one wake-up after a late one, s',
+    'max_catch_up': (0.1, 'most wall-clock time worth of steps (times real_time_factor) '
+                     'integrated in one wake-up after a late one, s',
                      (0.001, 10.0), False),
     'max_brake_torque': (10.0, 'largest |brake_torque| command accepted, N*m', (1e-6, 1e6), False),
     'max_omega': (100.0, 'largest |omega_cmd| accepted, rad/s', (1e-6, 1e4), False),
@@ -198,6 +199,10 @@ class SimRig(Entities):
         factor = self.pacer.real_time_factor
         period = max(self.steps_per_publish / (self.integration_rate * factor), 1e-3)
         self.pacer.steps_per_wakeup = max(1, round(period * factor * self.integration_rate))
+        # In wall time, so that a fast real_time_factor does not turn an
+        # ordinary few-ms hiccup into throttling.
+        self.pacer.max_catch_up = max(1, round(self._value('max_catch_up') * factor
+                                               * self.integration_rate))
         return period
 
     # -- parameters -------------------------------------------------------
@@ -254,7 +259,7 @@ class SimRig(Entities):
                 if self.timer is not None:
                     self.timer.timer_period_ns = int(1e9 * self._wakeup_period())
             elif change.name == 'max_catch_up':
-                self.pacer.max_catch_up = max(1, round(change.value * self.integration_rate))
+                self._wakeup_period()  # recomputes the bound
             elif change.name == 'command_timeout':
                 self.emulator.set_command_timeout(change.value)
             elif change.name in FAULT_NAMES:
