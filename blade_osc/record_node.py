@@ -7,7 +7,7 @@
 Relative topic names resolve in the node's namespace, as for the other nodes.
 A topic is subscribed once it has a publisher (checked every 0.1 s, so the
 recorder may start before the rig): with the publishers' reliability and
-durability, and a deep history (1000) so that a slow moment loses nothing.
+durability, and a deep history (10000) so that a slow moment loses nothing.
 Each message is written as the CDR bytes rclpy received (raw subscription),
 stamped with the node's clock at receipt (system time; sim time with
 --ros-args -p use_sim_time:=true), as ros2 bag does; the messages' own header
@@ -38,7 +38,7 @@ from rclpy.utilities import remove_ros_args  # noqa: E402
 from .record import DEFAULT_TOPICS, BagWriter, qos  # noqa: E402
 
 DISCOVERY_PERIOD = 0.1  # s (steady): how often to look for the topics not yet subscribed
-HISTORY_DEPTH = 1000  # messages the reader queues while this process is busy
+HISTORY_DEPTH = 10000  # messages the reader queues while this process is busy (~10 s at 1 kHz)
 
 
 def message_class(msgtype: str):
