@@ -50,6 +50,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
+from ros_processes import NodeProcess
 from blade_osc.closed_form import closed_form  # noqa: E402
 from blade_osc.scenarios import load_scenario  # noqa: E402
 
@@ -340,40 +341,15 @@ def wait_until(predicate, what: str, timeout: float = TIMEOUT, alive=None, probe
 # --------------------------------------------------------------------------
 # A sim process and the probe's view of it.
 
-class SimProcess:
+class SimProcess(NodeProcess):
     def __init__(self, ros_args, log_path: Path):
-        self.command = [sys.executable, '-m', 'blade_osc.sim_node', '--ros-args', *ros_args]
-        self.log_path = log_path
-        self._log = open(log_path, 'wb')
-        self.proc = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=self._log,
-                                     stderr=subprocess.STDOUT, cwd=REPO,
-                                     env=dict(os.environ, PYTHONUNBUFFERED='1'))
-        self.pid = self.proc.pid
-
-    def output(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors='replace')
-
-    def assert_alive(self) -> None:
-        if self.proc.poll() is not None:
-            raise AssertionError(f'the sim exited with {self.proc.returncode}:\n'
-                                 f'{self.output()[-4000:]}')
+        super().__init__('sim_node', ['--ros-args', *ros_args], log_path)
+        self.name = 'the sim'
 
     def stop(self, timeout: float = 10.0) -> int:
-        """SIGINT, then SIGKILL if it has not exited within `timeout`; the exit code."""
-        try:
-            if self.proc.poll() is None:
-                os.kill(self.pid, signal.SIGCONT)  # in case a test left it stopped
-                self.proc.send_signal(signal.SIGINT)
-                try:
-                    self.proc.wait(timeout=timeout)
-                except subprocess.TimeoutExpired:
-                    self.proc.kill()
-                    self.proc.wait(timeout=30)
-        finally:
-            self._log.close()
-        return self.proc.returncode
+        if self.proc.poll() is None:
+            os.kill(self.pid, signal.SIGCONT)  # in case a test left it stopped
+        return super().stop(timeout)
 
 
 class Rig:
