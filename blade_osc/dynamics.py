@@ -30,8 +30,8 @@ class Coefficients:
 
     @classmethod
     def of(cls, params: RigParams) -> 'Coefficients':
-        return cls(params.damping / params.mass, params.k2 / params.mass,
-                   params.k1 / params.mass, params.axial_force / params.mass,
+        return cls(params.damping_rate, params.k2 / params.mass,
+                   params.k1 / params.mass, params.axial_accel,
                    params.gravity, params.mass)
 
 

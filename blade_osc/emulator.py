@@ -91,7 +91,8 @@ class Emulator:
         return self.integrator.reactions()
 
     def efforts(self) -> tuple[float, float, float]:
-        """Joint efforts: the net torque on the shaft J_z omega' (N*m), the
+        """Joint efforts: the shaft's inertia torque J_z omega' (N*m; the torque
+        the command applies, without the bead's reaction torque x*R_y), the
         spring, damper and axial forces on the bead along the rod (N), and the
         hub spring force on the lift joint (N)."""
         p = self.params

@@ -28,6 +28,7 @@ from __future__ import annotations
 import time
 
 import rclpy
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -227,7 +228,14 @@ class MonitorSteps(Entities):
                                  values=[KeyValue(key=key, value=value)
                                          for key, value in status.values.items()])
                 for status in assessment.statuses])
-            array.header.stamp = self.get_clock().now().to_msg()
+            # Sim time, as the sim stamps its own /diagnostics: one time base on the topic.
+            state = self.core.state
+            if state is None:
+                array.header.stamp = self.get_clock().now().to_msg()
+            else:
+                nanoseconds = round(state.t * 1e9)
+                array.header.stamp = Time(sec=nanoseconds // 1_000_000_000,
+                                          nanosec=nanoseconds % 1_000_000_000)
             self._publish(self.diagnostics_pub, array)
             self._levels = assessment.levels
         if assessment.safe != self._safe:

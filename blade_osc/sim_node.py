@@ -299,6 +299,8 @@ class SimRig(Entities):
             left = round(duration * self.integration_rate) - emulator.step_count
             # Not `due` <= 0: a wake-up within a step of a resume has nothing due yet.
             if left <= 0:
+                if self._published_step != emulator.step_count:
+                    self._publish_state()  # a duration off the publish grid still ends in a sample
                 self.paused = True
                 self.get_logger().info(f'duration reached: paused at t = {emulator.t:.6f} s')
                 self._publish_diagnostics()

@@ -65,18 +65,18 @@ make_venv() {
     fi
     rm -rf "$VENV"
     if grep -q ensurepip "$errors" && [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null 2>&1; then
-        log "$python -m venv failed for lack of ensurepip: apt-get install python3-venv"
+        log "$python -m venv failed for lack of ensurepip: apt-get install python3.11-venv"
         rm -f "$errors"
         export DEBIAN_FRONTEND=noninteractive
         apt-get update -qq >/dev/null || die 'apt-get update failed'
-        apt-get install -y -qq python3-venv >/dev/null || die 'apt-get install python3-venv failed'
-        "$python" -m venv "$VENV" >/dev/null || { rm -rf "$VENV"; die "$python -m venv failed after installing python3-venv"; }
+        apt-get install -y -qq python3.11-venv >/dev/null || die "apt-get install python3.11-venv failed"
+        "$python" -m venv "$VENV" >/dev/null || { rm -rf "$VENV"; die "$python -m venv failed after installing python3.11-venv"; }
         return 0
     fi
     cat "$errors" >&2
     if grep -q ensurepip "$errors"; then
         rm -f "$errors"
-        die "$python -m venv failed: no ensurepip; install python3-venv (Debian/Ubuntu, as root: apt-get install python3-venv) and re-run"
+        die "$python -m venv failed: no ensurepip; install python3.11-venv (Debian/Ubuntu, as root: apt-get install python3.11-venv) and re-run"
     fi
     rm -f "$errors"
     die "$python -m venv $VENV failed"

@@ -290,7 +290,7 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         forecasts = [statuses[FORECAST][2] for at, statuses in run
                      if at < position_warn_at and statuses[FORECAST][0] == WARN]
         for values in forecasts:
-            assert float(values['predicted_limit_sim_time']) == pytest.approx(t_cross, abs=0.05)
+            assert float(values['predicted_limit_sim_time']) == pytest.approx(t_cross, abs=1e-3)
             assert values['predicted_limit'] == 'position'
         earliest = float(forecasts[0]['forecast_from_sim_time'])
         print(f'forecast: first warning from the state at t = {earliest:.3f} s, '
