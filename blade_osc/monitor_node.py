@@ -39,8 +39,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
-from .node_runtime import ConfigError, Entities, Managed, declare_checked, run_node
-from .params import FIELDS, RigParams
+from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
+                           rig_parameter_specs, run_node)
 from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor
 from .scenarios import config_dir, read_ros_parameters
 from .sim_node import HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS
@@ -129,10 +129,7 @@ class MonitorSteps(Entities):
     # -- parameters -------------------------------------------------------
     def _declare_all(self) -> None:
         defaults = package_defaults()
-        specs = {name: (defaults.get(name, getattr(RigParams, name)),
-                        f'{spec.description}, {spec.unit}', (spec.low, spec.high),
-                        name in STRUCTURAL_FIELDS)
-                 for name, spec in FIELDS.items()}
+        specs = rig_parameter_specs(defaults, STRUCTURAL_FIELDS)
         specs.update({name: (defaults.get(name, value),
                              f'{description}, {unit}' if unit else description, bounds, False)
                       for name, (value, unit, description, bounds) in OWN_PARAMETERS.items()})

@@ -37,6 +37,15 @@ def descriptor(name: str, description: str, bounds, read_only: bool, value):
     return result
 
 
+def rig_parameter_specs(defaults: dict, read_only: set) -> dict:
+    """declare_checked specs of every RigParams field: the default from
+    config/rig.yaml, description, unit and range from params.FIELDS."""
+    from .params import FIELDS, RigParams
+    return {name: (defaults.get(name, getattr(RigParams, name)),
+                   f'{spec.description}, {spec.unit}', (spec.low, spec.high), name in read_only)
+            for name, spec in FIELDS.items()}
+
+
 def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> None:
     """Declare every parameter of specs {name: (default, description, bounds,
     read_only)}, refusing to start (ConfigError naming the key) on a

@@ -61,6 +61,7 @@ class Watcher:
         self.peak_x = 0.0
         self.levels = {}  # status name -> level
         self.worst_level = 0
+        self.live_statuses = set()  # statuses that have reported anything but STALE
         self.t_end_stop = ''
         self.sim_message = ''
         self.frozen = False  # True once the run is over: levels no longer count
@@ -86,7 +87,11 @@ class Watcher:
             level = int.from_bytes(status.level, 'little') if isinstance(status.level, bytes) \
                 else int(status.level)
             self.levels[status.name] = level
-            if status.name.startswith('blade_monitor'):
+            # Each monitor status is STALE until it has data to judge: that is
+            # start-up, not the run, so count a status once it has been live.
+            if level != 3:
+                self.live_statuses.add(status.name)
+            if status.name.startswith('blade_monitor') and status.name in self.live_statuses:
                 self.worst_level = max(self.worst_level, level)
             if status.name == 'blade_sim: simulator':
                 self.sim_message = status.message

@@ -35,7 +35,8 @@ from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
 from .emulator import END_STOPS, Emulator, Faults, Limits
-from .node_runtime import ConfigError, Entities, Managed, declare_checked, run_node
+from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
+                           rig_parameter_specs, run_node)
 from .pacing import Pacer
 from .params import FIELDS, RigParams
 from .scenarios import config_dir, read_ros_parameters
@@ -129,8 +130,8 @@ class SimRig(Entities):
         self.faults = Faults(**{key: get(name) for name, key in FAULT_NAMES.items()},
                              seed=get('fault_seed'))
         self._timeout_logged = 0
-        self.pacer = Pacer(dt, get('real_time_factor'), 1,
-                           max(1, round(get('max_catch_up') * rate)))
+        # steps_per_wakeup and max_catch_up are set by _wakeup_period() on activation.
+        self.pacer = Pacer(dt, get('real_time_factor'), 1, 1)
         self.paused = get('start_paused')
         self.halt_reason = None
         self._last_level = None
@@ -208,10 +209,7 @@ class SimRig(Entities):
     # -- parameters -------------------------------------------------------
     def _declare_all(self) -> None:
         defaults = package_defaults()
-        specs = {name: (defaults.get(name, getattr(RigParams, name)),
-                        f'{spec.description}, {spec.unit}', (spec.low, spec.high),
-                        name in STRUCTURAL_FIELDS)
-                 for name, spec in FIELDS.items()}
+        specs = rig_parameter_specs(defaults, STRUCTURAL_FIELDS)
         specs.update({name: (defaults.get(name, value), description, bounds, read_only)
                       for name, (value, description, bounds, read_only)
                       in SIM_PARAMETERS.items()})

@@ -13,12 +13,8 @@ VENV=${BLADE_OSC_VENV:-$ROOT/.venv}
 
 bash "$ROOT/scripts/bootstrap.sh"
 
-export FASTRTPS_DEFAULT_PROFILES_FILE="$ROOT/blade_osc/dds/fastdds-loopback.xml"
-export FASTDDS_DEFAULT_PROFILES_FILE="$FASTRTPS_DEFAULT_PROFILES_FILE"
-export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT
-export RMW_IMPLEMENTATION=rmw_fastrtps_cpp
-unset ROS_LOCALHOST_ONLY ROS_STATIC_PEERS ROS_DISCOVERY_SERVER ROS_SUPER_CLIENT \
-      FASTDDS_ENVIRONMENT_FILE BLADE_OSC_DDS
+# shellcheck source=loopback-env.sh
+source "$ROOT/scripts/loopback-env.sh"
 if [[ -z ${ROS_DOMAIN_ID:-} ]]; then
     ROS_DOMAIN_ID=$((RANDOM % 100 + 1))
     printf 'rig: ROS_DOMAIN_ID=%s (loopback only)\n' "$ROS_DOMAIN_ID" >&2

@@ -14,12 +14,8 @@ bash "$ROOT/scripts/bootstrap.sh" --test
 cd "$ROOT"
 
 # Loopback DDS for anything started outside pytest too; conftest forces the same.
-export FASTRTPS_DEFAULT_PROFILES_FILE="$ROOT/blade_osc/dds/fastdds-loopback.xml"
-export FASTDDS_DEFAULT_PROFILES_FILE="$FASTRTPS_DEFAULT_PROFILES_FILE"
-export ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT
-export RMW_IMPLEMENTATION=rmw_fastrtps_cpp
-unset ROS_LOCALHOST_ONLY ROS_STATIC_PEERS ROS_DISCOVERY_SERVER ROS_SUPER_CLIENT \
-      FASTDDS_ENVIRONMENT_FILE BLADE_OSC_DDS
+# shellcheck source=loopback-env.sh
+source "$ROOT/scripts/loopback-env.sh"
 export VIRTUAL_ENV=$VENV
 export PATH="$VENV/bin:$PATH"
 export PYTHONDONTWRITEBYTECODE=1
