@@ -44,6 +44,7 @@ setup(
             'governor = blade_osc.governor_node:main',
             'record = blade_osc.record_node:main',
             'plot = blade_osc.plot:main',
+            'sweep = blade_osc.sweep:main',
         ],
     },
 )
