@@ -133,7 +133,7 @@ def test_scenarios_installed(colcon_install):
     assert installed == source
 
 
-@pytest.mark.parametrize('name', ['sim', 'monitor'])
+@pytest.mark.parametrize('name', ['sim', 'monitor', 'sweep'])
 def test_executables_where_ros2_run_looks(colcon_install, name):
     assert name in _console_scripts(), f'setup.py has no console script {name!r}'
     executable = colcon_install / 'lib' / PACKAGE / name
@@ -152,6 +152,21 @@ def test_every_console_script_installed(colcon_install):
     entry_points = configparser.ConfigParser()
     entry_points.read(egg_infos[0] / 'entry_points.txt')
     assert {k: v.strip() for k, v in entry_points['console_scripts'].items()} == scripts
+
+
+def test_installed_sweep_runs(colcon_install, tmp_path):
+    """lib/blade_osc/sweep (no ROS) on a tiny grid, with a scenario from the install's share."""
+    command = [str(colcon_install / 'lib' / PACKAGE / 'sweep'), '--scenario', 'transient_iv',
+               '--k2', '0,8', '--q=-0.1', '--damping', '1', '--t-end', '1', '--dt', '1e-2',
+               '--workers', '1', '-o', str(tmp_path / 'out')]
+    # cwd outside the repository, so the source tree cannot be picked up.
+    result = subprocess.run(command, cwd=tmp_path, env=_installed_env(colcon_install),
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f'wrote {tmp_path / "out" / "sweep.csv"}' in result.stdout, result.stdout
+    lines = (tmp_path / 'out' / 'sweep.csv').read_text().splitlines()
+    assert lines[0].startswith('k2 [N/m],q [1/s],damping [N*s/m]') and len(lines) == 3, lines
+    assert (tmp_path / 'out' / 'sweep.png').read_bytes()[:4] == b'\x89PNG'
 
 
 def test_loopback_profile_installed(colcon_install):
