@@ -21,6 +21,11 @@ turned into a brake torque at the base's J_z and omega0:
 brake_torque = q * shaft_inertia * omega0, so RigParams.q equals q and
 omega(t) = omega0 (1 - q t) (q > 0 brakes to a stop at t = 1/q, q < 0 drives,
 q = 0 holds omega0). Everything else (mass, x0, v0, ...) is the base's.
+The columns: brake_torque [N*m] as above; discriminant [1/s^2] and
+oscillatory (1/0) below; x_sign_changes; t_exit [s], when |x| first reaches
+half_length (empty: still on the rod at t_end); peak_abs_R_y [N] and
+peak_abs_x [m], max |R_y| and max |x| over the run; t_stop [s], where the run
+ended (t_exit, or t_end on the dt grid); error, empty unless the point failed.
 
 Oscillatory. The paper calls a transient oscillatory when "the elastic
 features are the prevailing ones" (c = omega0^2 - k2/m < 0, transients I, III,
@@ -40,7 +45,8 @@ the column x_sign_changes, the sign changes of x(t) before t_exit (or t_end).
 By Sturm comparison they agree where the classification is clear-cut:
 (A/2)^2 > k2/m means at most one sign change whatever omega(t) does, and for
 q >= 0 a discriminant D > 0 means zeros at most pi/sqrt(D) apart
-(test_sweep.py checks both).
+(test_sweep.py checks both). The discriminant is that of the paper's linear
+x-equation: switches of a richer model in the base parameters do not enter it.
 
 A point whose parameters RigParams refuses (k2 < 0, a brake torque out of
 range, ...) or whose simulation fails is a row with the reason in `error`
@@ -84,7 +90,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from .params import FIELDS, RigParams  # noqa: E402
+from .params import RigParams  # noqa: E402
 from .scenarios import config_dir, load_scenario, read_ros_parameters, scenario_names  # noqa: E402
 from .simulate import simulate  # noqa: E402
 
@@ -372,7 +378,8 @@ def base_parameters(scenario: str | None) -> tuple[RigParams, float, str]:
         loaded = load_scenario(scenario)
         return loaded.params, loaded.duration, scenario
     defaults = read_ros_parameters(config_dir() / 'rig.yaml')
-    return RigParams(**{k: v for k, v in defaults.items() if k in FIELDS}), 10.0, 'rig.yaml'
+    rig = {f.name for f in fields(RigParams)}  # rig.yaml also holds the nodes' settings
+    return RigParams(**{k: v for k, v in defaults.items() if k in rig}), 10.0, 'rig.yaml'
 
 
 def _axis(text: str) -> tuple[float, ...]:
