@@ -139,6 +139,15 @@ class SweepGrid:
     q: tuple[float, ...]  # 1/s
     damping: tuple[float, ...]  # N*s/m
 
+    def __post_init__(self):
+        for name in ('k2', 'q', 'damping'):
+            values = tuple(float(value) for value in getattr(self, name))
+            if not values or not all(map(math.isfinite, values)):
+                raise ValueError(f'{name} = {values}: needs one or more finite values')
+            if any(b <= a for a, b in zip(values, values[1:])):
+                raise ValueError(f'{name} = {values}: values must increase (and not repeat)')
+            object.__setattr__(self, name, values)
+
     def points(self) -> list[tuple[float, float, float]]:
         """(k2, q, damping) for every point: k2 fastest, damping slowest."""
         return [(k2, q, damping) for damping in self.damping for q in self.q for k2 in self.k2]
@@ -233,7 +242,8 @@ def run_sweep(grid: SweepGrid, base_params: RigParams, t_end: float, dt: float =
         raise ValueError(f'workers = {workers}: must be >= 1')
     points = grid.points()
     if chunk_size is None:
-        chunk_size = math.ceil(len(points) / (CHUNKS_PER_WORKER * (workers or os.cpu_count())))
+        share = CHUNKS_PER_WORKER * (workers or os.cpu_count() or 1)
+        chunk_size = math.ceil(len(points) / share)
     if chunk_size < 1:
         raise ValueError(f'chunk_size = {chunk_size}: must be >= 1')
     chunks = [points[i:i + chunk_size] for i in range(0, len(points), chunk_size)]

@@ -78,6 +78,16 @@ def test_cli_raises_on_bad_range_with_the_reason(tmp_path, capsys):
     assert not (tmp_path / 'sweep.csv').exists()
 
 
+@pytest.mark.parametrize('axes, match', [
+    (((), (0.1,), (1.0,)), 'k2 = \\(\\): needs one or more finite values'),
+    (((1.0,), (0.1, math.nan), (1.0,)), 'q = .*needs one or more finite values'),
+    (((1.0,), (0.1,), (2.0, 1.0)), 'damping = .*values must increase'),
+])
+def test_grid_raises_on_bad_axes(axes, match):
+    with pytest.raises(ValueError, match=match):
+        SweepGrid(*axes)
+
+
 def test_grid_points_cover_the_product_damping_slowest():
     points = SMALL.points()
     assert len(points) == len(set(points)) == 3 * 3 * 2
