@@ -1,7 +1,7 @@
 """`sweep`: the paper's summary table of transients I-V generalised into a map.
 
-    sweep --k2 0:40:9 --q=-0.2:0.2:9 --damping 0,0.5,1,2 -o sweep_out/
-    sweep --scenario transient_iii --k2 20:40:5 --q=-0.1 --damping 0:2:5 -o out/ --workers 2
+    sweep --k2 0:40:9 --q -0.2:0.2:9 --damping 0,0.5,1,2 -o sweep_out/
+    sweep --scenario transient_iii --k2 20:40:5 --q -0.1 --damping 0:2:5 -o out/ --workers 2
 
 For every point of a grid over (k2, q, damping) it runs
 `simulate(params, t_end, dt)` and writes one row of `<out>/sweep.csv`: the
@@ -12,8 +12,8 @@ Grid syntax (each of --k2, --q, --damping): `start:stop:count` is `count`
 evenly spaced values from start to stop, both included (numpy.linspace);
 `a,b,c` is a list; a single number is one value. Values must increase and be
 finite; they are rounded to 12 significant digits, so that 0 lands on 0.
-A negative first value needs `=` (`--q=-0.2:0.2:9`): argparse would take
-`-0.2:...` for an option.
+A negative first value may follow the option (`--q -0.2:0.2:9`, joined into
+`--q=-0.2:0.2:9` before argparse, which would take `-0.2:...` for an option).
 
 Parameters. Every point is the base parameter set (`--scenario NAME`, else
 config/rig.yaml) with k2 [N/m] and damping [N*s/m] replaced, and q [1/s]
@@ -75,6 +75,8 @@ import csv
 import functools
 import math
 import os
+import re
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, fields
@@ -399,12 +401,28 @@ def _axis(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
+GRID_OPTIONS = ('--k2', '--q', '--damping')
+NEGATIVE_VALUE = re.compile(r'-[0-9.][0-9.eE+\-:,]*')
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """`--q -0.2:0.2:9` as `--q=-0.2:0.2:9`: argparse reads a value that starts
+    with '-' as an option unless it is a plain number."""
+    joined: list[str] = []
+    for token in argv:
+        if joined and joined[-1] in GRID_OPTIONS and NEGATIVE_VALUE.fullmatch(token):
+            joined[-1] = f'{joined[-1]}={token}'
+        else:
+            joined.append(token)
+    return joined
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(
         prog='sweep', description='simulate() over a grid of (k2, q, damping); writes '
         '<out>/sweep.csv and <out>/sweep.png (t_exit, peak |R_y|, oscillatory or not).',
-        epilog='Grid values: start:stop:count (ends included), a,b,c, or one number. '
-        'A negative start needs "=": --q=-0.2:0.2:9.')
+        epilog='Grid values: start:stop:count (ends included), a,b,c, or one number, '
+        'increasing; a negative start is fine (--q -0.2:0.2:9).')
     parser.add_argument('--k2', type=_axis, default=parse_axis('0:40:9'),
                         help='spring k2 values, N/m (default 0:40:9)')
     parser.add_argument('--q', type=_axis, default=parse_axis('-0.2:0.2:9'),
@@ -425,13 +443,17 @@ def main(argv=None):
                         'ry_limit of config/rig.yaml)')
     parser.add_argument('-o', '--output', required=True, type=Path,
                         help='directory for sweep.csv and sweep.png (created)')
-    options = parser.parse_args(argv)
+    options = parser.parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     grid = SweepGrid(options.k2, options.q, options.damping)
     base, duration, source = base_parameters(options.scenario)
     t_end = duration if options.t_end is None else options.t_end
     ry_limit = options.ry_limit
     if ry_limit is None:
         ry_limit = float(read_ros_parameters(config_dir() / 'rig.yaml')['ry_limit'])
+    try:
+        options.output.mkdir(parents=True, exist_ok=True)  # before the work, not after
+    except OSError as error:
+        parser.error(f'-o {options.output}: {error}')
     start = time.monotonic()
     try:
         results = run_sweep(grid, base, t_end, options.dt, workers=options.workers,
@@ -439,7 +461,6 @@ def main(argv=None):
     except ValueError as error:
         parser.error(str(error))
     seconds = time.monotonic() - start
-    options.output.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = options.output / 'sweep.csv', options.output / 'sweep.png'
     write_csv(results, csv_path)
     title = (f'base {source}: m = {base.mass:g} kg, omega0 = {base.omega0:g} rad/s, '

@@ -88,6 +88,12 @@ def test_grid_raises_on_bad_axes(axes, match):
         SweepGrid(*axes)
 
 
+def test_cli_takes_a_negative_start_after_a_space():
+    assert sweep._join_negative_values(['--q', '-0.2:0.2:9', '--k2', '-1,2', '-o', 'x']) == \
+        ['--q=-0.2:0.2:9', '--k2=-1,2', '-o', 'x']
+    assert sweep._join_negative_values(['--q', '--k2', '1']) == ['--q', '--k2', '1']
+
+
 def test_grid_points_cover_the_product_damping_slowest():
     points = SMALL.points()
     assert len(points) == len(set(points)) == 3 * 3 * 2
@@ -262,7 +268,7 @@ def cell(text: str, field: str):
 
 def test_main_writes_csv_and_png(base, serial, tmp_path, capsys):
     out = tmp_path / 'nested' / 'out'
-    sweep.main(['--k2', '0,10,30', '--q=-0.1:0.1:3', '--damping', '0.5,2',
+    sweep.main(['--k2', '0,10,30', '--q', '-0.1:0.1:3', '--damping', '0.5,2',
                 '--scenario', 'transient_i', '--t-end', str(T_END), '--dt', str(DT),
                 '--workers', '1', '-o', str(out)])
     printed = capsys.readouterr().out
