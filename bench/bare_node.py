@@ -2,7 +2,10 @@
 publishes the same two messages as the simulator (joint_states and
 reaction_wrench), with no physics.
 
-    python bench/bare_node.py events|single
+    python bench/bare_node.py events|single [messages|cdr]
+
+`messages` fills and publishes Python messages, as a plain rclpy node does;
+`cdr` publishes patched CDR bytes, as the simulator does (cdr_template.py).
 """
 import sys
 
@@ -16,18 +19,22 @@ from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
+from blade_osc.cdr_template import CdrTemplate  # noqa: E402
 from blade_osc.node_runtime import make_executor, spin  # noqa: E402
+from blade_osc.sim_node import fill_joint_state, fill_reaction_wrench  # noqa: E402
 
 
 class Bare(Node):
-    def __init__(self):
+    def __init__(self, publish_cdr: bool):
         super().__init__('blade_bench_bare')
         self.joints = self.create_publisher(JointState, 'joint_states', 10)
         self.wrench = self.create_publisher(WrenchStamped, 'reaction_wrench', 10)
         self.joint_msg = JointState(name=['rotor_joint', 'bead_joint', 'lift_joint'])
         self.wrench_msg = WrenchStamped()
+        self.joint_cdr = CdrTemplate(JointState, fill_joint_state, 9)
+        self.wrench_cdr = CdrTemplate(WrenchStamped, fill_reaction_wrench, 2)
         self.count = 0
-        self.create_timer(1e-3, self.tick,
+        self.create_timer(1e-3, self.tick_cdr if publish_cdr else self.tick,
                           clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
 
     def tick(self):
@@ -41,10 +48,16 @@ class Bare(Node):
         self.wrench_msg.header.stamp = self.joint_msg.header.stamp
         self.wrench.publish(self.wrench_msg)
 
+    def tick_cdr(self):
+        self.count += 1
+        sec, nanosec = divmod(self.count * 1_000_000, 1_000_000_000)
+        self.joints.publish(self.joint_cdr.pack(sec, nanosec, (0.0,) * 9))
+        self.wrench.publish(self.wrench_cdr.pack(sec, nanosec, (0.0, 0.0)))
+
 
 def main():
     rclpy.init()
-    node = Bare()
+    node = Bare(publish_cdr=sys.argv[2:3] == ['cdr'])
     executor = make_executor(sys.argv[1])
     executor.add_node(node)
     try:

@@ -141,11 +141,14 @@ def sim_command(executor: str, *parameters: str) -> list[str]:
 def bench_real_time(short: bool, repeats: int) -> dict:
     seconds = 5.0 if short else 60.0
     results = {}
+    bare = [sys.executable, str(HERE / 'bare_node.py')]
     for executor in ('events', 'single'):
-        for name, command in (
-                (f'sim_{executor}', sim_command(executor, 'integration_rate:=1000',
-                                                'publish_rate:=1000', 'publish_clock:=false')),
-                (f'bare_{executor}', [sys.executable, str(HERE / 'bare_node.py'), executor])):
+        peers = [(f'sim_{executor}', sim_command(executor, 'integration_rate:=1000',
+                                                 'publish_rate:=1000', 'publish_clock:=false')),
+                 (f'bare_{executor}', bare + [executor, 'messages'])]
+        if executor == 'events':  # the floor with the sim's way of publishing
+            peers.append(('bare_events_cdr', bare + [executor, 'cdr']))
+        for name, command in peers:
             runs = [run_loop(command, seconds if name == 'sim_events' else min(seconds, 10.0),
                              commands=name.startswith('sim'))
                     for _ in range(repeats)]

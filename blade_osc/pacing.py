@@ -26,10 +26,6 @@ class Pacer:
     def start(self, now_ns: int, step_count: int) -> None:
         self.anchor_ns, self.anchor_step = now_ns, step_count
 
-    def set_real_time_factor(self, now_ns: int, step_count: int, value: float) -> None:
-        self.real_time_factor = value
-        self.start(now_ns, step_count)
-
     def target(self, now_ns: int) -> int:
         """The step count the schedule asks for at now_ns."""
         elapsed = (now_ns - self.anchor_ns) * self.real_time_factor

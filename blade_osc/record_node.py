@@ -29,12 +29,13 @@ use_loopback_profile()  # the hard rule: DDS on loopback before rclpy is even im
 
 import rclpy  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+import rclpy.task  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rclpy.utilities import remove_ros_args  # noqa: E402
 
+from .node_runtime import make_executor  # noqa: E402
 from .record import DEFAULT_TOPICS, BagWriter, qos  # noqa: E402
 
 DISCOVERY_PERIOD = 0.1  # s (steady): how often to look for the topics not yet subscribed
@@ -115,13 +116,18 @@ def parse_args(argv):
     return options
 
 
+def spin_for(executor, seconds: float) -> None:
+    """Run callbacks for `seconds` (a timed wait: see node_runtime.spin)."""
+    executor.spin_until_future_complete(rclpy.task.Future(), timeout_sec=seconds)
+
+
 def drain(executor, node: RecordNode, idle_passes: int = 3, timeout: float = 1.0) -> None:
     """Run callbacks until the messages DDS has already received are written:
     until a few passes find nothing, or `timeout` s if the topics keep flowing."""
     idle, deadline = 0, time.monotonic() + timeout
     while idle < idle_passes and time.monotonic() < deadline:
         before = node.received
-        executor.spin_once(timeout_sec=0.05)
+        spin_for(executor, 0.05)
         idle = idle + 1 if node.received == before else 0
 
 
@@ -137,10 +143,13 @@ def main(args=None):
     node = executor = None
     try:
         node = RecordNode(options.output, options.topics)
-        executor = SingleThreadedExecutor()
+        # The EventsExecutor: per message it costs a fraction of what the
+        # SingleThreadedExecutor's wait-set rebuild does, which capped this
+        # recorder at about 1600 messages/s (measured, README: Soak).
+        executor = make_executor('events')
         executor.add_node(node)
         while not stopping:
-            executor.spin_once(timeout_sec=0.1)
+            spin_for(executor, 0.1)
         drain(executor, node)
     finally:
         if node is not None:

@@ -34,6 +34,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
 
+from .cdr_template import CdrTemplate
 from .emulator import END_STOPS, Emulator, Faults, Limits
 from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
                            rig_parameter_specs, run_node)
@@ -92,9 +93,33 @@ def package_defaults() -> dict:
     return read_ros_parameters(config_dir() / 'rig.yaml')
 
 
+def stamp_parts(step_count: int, integration_rate: int) -> tuple[int, int]:
+    """(sec, nanosec) of the sim time step_count / integration_rate."""
+    return divmod(step_count * 1_000_000_000 // integration_rate, 1_000_000_000)
+
+
 def stamp_of(step_count: int, integration_rate: int) -> Time:
-    nanoseconds = step_count * 1_000_000_000 // integration_rate
-    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+    sec, nanosec = stamp_parts(step_count, integration_rate)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+# What the published messages hold; cdr_template packs the same layout fast.
+def fill_joint_state(msg: JointState, stamp: Time, values) -> None:
+    """values: positions (theta, x, z), velocities (omega, xdot, zdot), efforts."""
+    msg.header.stamp = stamp
+    msg.name = list(JOINT_NAMES)
+    msg.position, msg.velocity, msg.effort = values[0:3], values[3:6], values[6:9]
+
+
+def fill_reaction_wrench(msg: WrenchStamped, stamp: Time, values) -> None:
+    """values: (R_y, R_z), the rod's reaction on the bead in frame `rod`."""
+    msg.header.stamp = stamp
+    msg.header.frame_id = 'rod'
+    msg.wrench.force.y, msg.wrench.force.z = values
+
+
+def fill_clock(msg: Clock, stamp: Time, values) -> None:
+    msg.clock = stamp
 
 
 class SimRig(Entities):
@@ -150,11 +175,11 @@ class SimRig(Entities):
         self._own(self.create_service(SetBool, '~/pause', self._on_pause))
         self._own(self.create_service(Trigger, '~/step', self._on_step))
 
-        # Messages are built once and refilled: this runs up to 1 kHz.
-        self.joint_msg = JointState(name=list(JOINT_NAMES))
-        self.wrench_msg = WrenchStamped()
-        self.wrench_msg.header.frame_id = 'rod'
-        self.clock_msg = Clock()
+        # Published as patched CDR bytes: this runs up to 1 kHz, and rclpy's
+        # message conversion was half the cost of a publish (cdr_template.py).
+        self.joint_cdr = CdrTemplate(JointState, fill_joint_state, 9)
+        self.wrench_cdr = CdrTemplate(WrenchStamped, fill_reaction_wrench, 2)
+        self.clock_cdr = CdrTemplate(Clock, fill_clock, 0)
 
         if not getattr(self, '_parameter_callbacks_added', False):
             self.add_on_set_parameters_callback(self._check_parameters)
@@ -169,7 +194,7 @@ class SimRig(Entities):
         self.timer = self.create_timer(self._wakeup_period(), self._on_wakeup, clock=steady)
         self.diagnostics_timer = self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.active = True
-        self.pacer.start(time.monotonic_ns(), self.emulator.step_count)
+        self._start_pacer()
         if not self.paused and self._published_step != self.emulator.step_count:
             self._publish_state()
         self.get_logger().info(
@@ -192,6 +217,17 @@ class SimRig(Entities):
         response.success, response.message = False, 'refused: the node is not active'
         return response
 
+
+    def _start_pacer(self) -> None:
+        """Run the schedule from the wake-up timer's next call on, from the
+        current step: wake-ups then land just after step boundaries, so their
+        ordinary jitter never shows as an extra step due, and an overrun is a
+        wake-up late by a whole period. (Anchored anywhere else, a wake-up a
+        few us early finds one step less due and the next one an extra step:
+        one period's worth at 1 kHz publishing, an overrun for nothing.)"""
+        now = time.monotonic_ns()
+        until_next = self.timer.time_until_next_call() if self.timer is not None else None
+        self.pacer.start(now + max(until_next or 0, 0), self.emulator.step_count)
 
     def _wakeup_period(self) -> float:
         """Wall-clock period of the loop: one publish period of sim time, but
@@ -252,10 +288,10 @@ class SimRig(Entities):
             elif change.name in LIMIT_NAMES:
                 setattr(self.emulator.limits, change.name, change.value)
             elif change.name == 'real_time_factor':
-                self.pacer.set_real_time_factor(time.monotonic_ns(), self.emulator.step_count,
-                                                change.value)
+                self.pacer.real_time_factor = change.value
                 if self.timer is not None:
                     self.timer.timer_period_ns = int(1e9 * self._wakeup_period())
+                self._start_pacer()
             elif change.name == 'max_catch_up':
                 self._wakeup_period()  # recomputes the bound
             elif change.name == 'command_timeout':
@@ -338,11 +374,10 @@ class SimRig(Entities):
         if not all(map(math.isfinite, values)):
             self._halt(f'non-finite state at t = {emulator.t:.6f} s: {values}')
             return
-        stamp = stamp_of(emulator.step_count, self.integration_rate)
+        sec, nanosec = stamp_parts(emulator.step_count, self.integration_rate)
         self._published_step = emulator.step_count
         if self.clock_pub is not None:
-            self.clock_msg.clock = stamp
-            self.clock_pub.publish(self.clock_msg)
+            self.clock_pub.publish(self.clock_cdr.pack(sec, nanosec, ()))
         faults = self.faults
         if faults.freeze or faults.drop_fraction > 0.0 or faults.noise_std > 0.0:
             published = faults.apply((theta, x, z, omega, xdot, zdot, r_y, r_z), efforts)
@@ -351,17 +386,9 @@ class SimRig(Entities):
         else:
             published = True
         if published is not None:  # a dropped publication: /clock still runs
-            joint = self.joint_msg
-            joint.header.stamp = stamp
-            joint.position = [theta, x, z]
-            joint.velocity = [omega, xdot, zdot]
-            joint.effort = list(efforts)
-            self.joint_pub.publish(joint)
-            wrench = self.wrench_msg
-            wrench.header.stamp = stamp
-            wrench.wrench.force.y = r_y
-            wrench.wrench.force.z = r_z
-            self.wrench_pub.publish(wrench)
+            self.joint_pub.publish(self.joint_cdr.pack(
+                sec, nanosec, (theta, x, z, omega, xdot, zdot) + tuple(efforts)))
+            self.wrench_pub.publish(self.wrench_cdr.pack(sec, nanosec, (r_y, r_z)))
         if self._level() != self._last_level:  # e.g. the bead reached an end stop
             self._publish_diagnostics()
 
@@ -376,7 +403,7 @@ class SimRig(Entities):
             return self._refused_inactive(response)
         self.emulator.reset()
         self.halt_reason = None
-        self.pacer.start(time.monotonic_ns(), 0)
+        self._start_pacer()
         self._publish_state()
         self._publish_diagnostics()
         response.success, response.message = True, 'reset to t = 0 and the initial state'
@@ -386,7 +413,7 @@ class SimRig(Entities):
         if not self.active:
             return self._refused_inactive(response)
         if not request.data and self.paused:
-            self.pacer.start(time.monotonic_ns(), self.emulator.step_count)
+            self._start_pacer()
             if self._published_step != self.emulator.step_count:
                 self._publish_state()  # the t = 0 sample of a paused start
         self.paused = request.data

@@ -397,7 +397,8 @@ def test_set_real_time_factor_reanchors_without_a_jump(factor):
     now = 123 * MS + 456_789  # between two steps
     count = pacer.target(now)
     assert count == 123
-    pacer.set_real_time_factor(now, count, factor)
+    pacer.real_time_factor = factor  # as the node switches: new factor, new anchor
+    pacer.start(now, count)
     assert pacer.target(now) == count  # no jump at the switch
     assert pacer.steps_due(now, count) == 0
     later = now + 200 * MS
