@@ -12,6 +12,7 @@ Topics (relative names, so a namespace or remapping moves them together):
               reaction_wrench  geometry_msgs/WrenchStamped frame `rod`: force (0, R_y, R_z)
               /clock           rosgraph_msgs/Clock         when publish_clock
               /diagnostics     diagnostic_msgs/DiagnosticArray  1 Hz and on a level change
+              rig_markers      visualization_msgs/MarkerArray  frame `base`, marker_rate Hz
 Services: ~/reset (Trigger), ~/pause (SetBool), ~/step (Trigger, only while paused).
 The README documents the parameters, efforts, QoS and what applies when.
 The same node as a lifecycle node: executable `sim_lifecycle` (README: Managed bring-up).
@@ -33,9 +34,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import MarkerArray
 
 from .cdr_template import CdrTemplate
 from .emulator import END_STOPS, Emulator, Faults, Limits
+from .markers import rig_geometry, rig_markers
 from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
                            rig_parameter_specs, run_node)
 from .pacing import Pacer
@@ -75,6 +78,10 @@ SIM_PARAMETERS = {
     'restitution': (0.5, 'rebound speed / impact speed for end_stop = bounce', (0.0, 1.0), False),
     'command_timeout': (0.0, 'brake with max_brake_torque when no valid command came for this '
                         'long, s of sim time (0: off)', (0.0, 1e6), False),
+    'marker_rate': (20.0, 'rig_markers publications per second of wall-clock time (a view, '
+                    'not data: the latest published state), Hz (0: off)', (0.0, 100.0), True),
+    'marker_force_scale': (0.05, 'length of the reaction arrow in rig_markers per newton, m/N',
+                           (0.0, 100.0), False),
     # Fault injection: what is published, never the integrator's state.
     'fault_freeze': (False, 'publish the last published state again (new stamps)', None, False),
     'fault_drop_fraction': (0.0, 'fraction of joint_states/reaction_wrench publications '
@@ -128,6 +135,7 @@ class SimRig(Entities):
     the lifecycle transitions."""
     timer = None
     diagnostics_timer = None
+    markers_timer = None
     active = False
 
     def _configure(self) -> None:
@@ -168,6 +176,10 @@ class SimRig(Entities):
         self.diagnostics_pub = self._publisher(DiagnosticArray, '/diagnostics', reliable)
         self.clock_pub = (self._publisher(Clock, '/clock', reliable)
                           if get('publish_clock') else None)
+        self.markers_pub = (self._publisher(MarkerArray, 'rig_markers',
+                                            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+                            if get('marker_rate') > 0.0 else None)
+        self._last_published = None  # (sec, nanosec, theta, x, z, R_y, R_z) for rig_markers
         self._own(self.create_subscription(Float64, 'brake_torque', self._on_brake_torque,
                                            reliable))
         self._own(self.create_subscription(Float64, 'omega_cmd', self._on_omega_cmd, reliable))
@@ -193,6 +205,9 @@ class SimRig(Entities):
         steady = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
         self.timer = self.create_timer(self._wakeup_period(), self._on_wakeup, clock=steady)
         self.diagnostics_timer = self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        if self.markers_pub is not None:
+            self.markers_timer = self.create_timer(1.0 / self._value('marker_rate'),
+                                                   self._publish_markers, clock=steady)
         self.active = True
         self._start_pacer()
         if not self.paused and self._published_step != self.emulator.step_count:
@@ -204,9 +219,10 @@ class SimRig(Entities):
 
     def _deactivate(self) -> None:
         """Stop the clock: sim time stays where it is until _activate()."""
-        self.destroy_timer(self.timer)
-        self.destroy_timer(self.diagnostics_timer)
-        self.timer = self.diagnostics_timer = None
+        for timer in (self.timer, self.diagnostics_timer, self.markers_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self.timer = self.diagnostics_timer = self.markers_timer = None
         self.active = False
         self.get_logger().info(f'rig inactive: sim time frozen at t = {self.emulator.t:.6f} s')
 
@@ -389,8 +405,17 @@ class SimRig(Entities):
             self.joint_pub.publish(self.joint_cdr.pack(
                 sec, nanosec, (theta, x, z, omega, xdot, zdot) + tuple(efforts)))
             self.wrench_pub.publish(self.wrench_cdr.pack(sec, nanosec, (r_y, r_z)))
+            self._last_published = (sec, nanosec, theta, x, z, r_y, r_z)
         if self._level() != self._last_level:  # e.g. the bead reached an end stop
             self._publish_diagnostics()
+
+    def _publish_markers(self) -> None:
+        if self._last_published is None:
+            return
+        sec, nanosec, theta, x, z, r_y, r_z = self._last_published
+        geometry = rig_geometry(self.emulator.params, theta, x, z, r_y, r_z,
+                                self._value('marker_force_scale'))
+        self.markers_pub.publish(rig_markers(geometry, 'base', Time(sec=sec, nanosec=nanosec)))
 
     def _halt(self, reason: str) -> None:
         self.halt_reason = reason
