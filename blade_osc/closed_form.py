@@ -245,6 +245,7 @@ class ClosedFormSolution:
     """
 
     def __init__(self, params: RigParams, dps: int = DEFAULT_DPS):
+        params.require_paper_model('the closed form')  # the richer model has none
         if dps < 5:
             raise ValueError(f'dps = {dps}: need at least 5 digits')
         self.params = params

@@ -707,6 +707,7 @@ def closed_form_fast(params: RigParams, t, *, fallback: bool = True,
     domain, is evaluated by ClosedFormSolution (mpmath) instead. fallback=False returns
     the double values as they are, with their estimates.
     """
+    params.require_paper_model('the closed form')  # the richer model has none
     times = np.asarray(t, dtype=float)
     flat = times.ravel()
     if not (np.all(np.isfinite(flat)) and np.all(flat >= 0)):

@@ -5,6 +5,8 @@ paper's model: commands (brake/drive torque or an omega setpoint), validated
 and counted; the end stops at x = +-L; the joint efforts; and a halt with a
 reason when the state stops being finite. The simulator node only moves data
 between this object and ROS, so all of this is testable without rclpy.
+With the richer model on (richer_model.py) the same holds: commands go
+through the integrator, which couples the shaft when couple_shaft is set.
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from dataclasses import dataclass
 from scipy.optimize import brentq
 
 from .integrator import RigIntegrator
-from .omega_law import setpoint_law, torque_law
+from .omega_law import setpoint_law
 from .params import RigParams
 
 END_STOPS = ('halt', 'bounce')
@@ -81,8 +83,8 @@ class Emulator:
 
     @property
     def state(self):
-        """(theta, x, xdot, z, zdot)."""
-        return tuple(self.integrator.state)
+        """(theta, x, xdot, z, zdot); a coupled shaft's omega is in omega()."""
+        return tuple(self.integrator.state[:5])
 
     def omega(self) -> tuple[float, float]:
         return self.integrator.omega()
@@ -94,8 +96,19 @@ class Emulator:
         """Joint efforts: the shaft's inertia torque J_z omega' (N*m; the torque
         the command applies, without the bead's reaction torque x*R_y), the
         spring, damper and axial forces on the bead along the rod (N), and the
-        hub spring force on the lift joint (N)."""
+        hub spring force on the lift joint (N). With the richer model on: the
+        torque the brake or drive applies (J_z omega' + x R_y, the same for a
+        prescribed shaft), and the bead's force includes the rod's friction."""
         p = self.params
+        integrator = self.integrator
+        if integrator.richer is not None:
+            args = (integrator.t, integrator.state, integrator.omega_law,
+                    integrator.shaft_torque)
+            _, x, xdot, z, _ = integrator.state[:5]
+            return (integrator.richer.applied_torque(*args),
+                    p.axial_force - p.k2 * x - p.damping * xdot
+                    + integrator.richer.friction_force(*args),
+                    -p.k1 * z)
         _, omega_dot = self.omega()
         _, x, xdot, z, _ = self.integrator.state
         return (p.shaft_inertia * omega_dot,
@@ -115,8 +128,7 @@ class Emulator:
             self.refused['brake_torque'] += 1
             return f'brake_torque {value!r} N*m refused: must be finite with |value| <= {limit}'
         self.accepted['brake_torque'] += 1
-        omega, _ = self.omega()
-        self.integrator.omega_law = torque_law(omega, value, self.params.shaft_inertia, self.t)
+        self.integrator.apply_brake_torque(value)
         self.mode, self.command = 'torque', value
         self._commanded()
         return None
@@ -129,8 +141,8 @@ class Emulator:
             return f'omega_cmd {value!r} rad/s refused: must be finite with |value| <= {limit}'
         self.accepted['omega_cmd'] += 1
         omega, _ = self.omega()
-        self.integrator.omega_law = setpoint_law(omega, value, self.limits.max_angular_accel,
-                                                 self.t)
+        self.integrator.prescribe_omega(setpoint_law(omega, value, self.limits.max_angular_accel,
+                                                     self.t))
         self.mode, self.command = 'omega', value
         self._commanded()
         return None
@@ -151,9 +163,8 @@ class Emulator:
             return
         if (self.step_count - self.last_command_step) * self.dt < self.command_timeout - 1e-12:
             return
-        omega, _ = self.omega()
         brake = self.limits.max_brake_torque
-        self.integrator.omega_law = torque_law(omega, brake, self.params.shaft_inertia, self.t)
+        self.integrator.apply_brake_torque(brake)
         self.mode, self.command = 'timeout', brake
         self.timed_out = True
         self.timed_out_at = self.t
@@ -165,7 +176,7 @@ class Emulator:
         self.limits.max_angular_accel = value
         if self.mode == 'omega':  # re-plan the ramp at the new slew rate
             omega, _ = self.omega()
-            self.integrator.omega_law = setpoint_law(omega, self.command, value, self.t)
+            self.integrator.prescribe_omega(setpoint_law(omega, self.command, value, self.t))
 
     # -- integration ----------------------------------------------------
     def advance(self, steps: int) -> bool:
@@ -216,10 +227,18 @@ class Emulator:
         state[1], state[2] = side, 0.0
 
     def _pulled_inward(self) -> bool:
-        """Whether the axial forces on a bead resting at the stop point inward."""
-        c = self.integrator.coefficients
-        omega, _ = self.omega()
+        """Whether the axial forces on a bead resting at the stop point inward
+        (and, with dry friction, exceed the static limit mu_s N)."""
+        integrator = self.integrator
         side = self.latched_at
+        if integrator.richer is not None:
+            richer, args = integrator.richer, (integrator.omega_law, integrator.shaft_torque)
+            at_stop = list(integrator.state)
+            at_stop[1], at_stop[2] = side, 0.0
+            accel, normal, _ = richer.free_accel(integrator.t, at_stop, *args)
+            return accel * side < 0.0 and abs(accel) > richer.mu_s * normal
+        c = integrator.coefficients
+        omega, _ = self.omega()
         accel = c.axial_accel - (c.k2_rate - omega * omega) * side
         return accel * side < 0.0
 

@@ -8,6 +8,11 @@ several times faster than numpy's per-call overhead.
 
 Shaped like scipy.integrate.OdeSolver: `step()` returns None or a message,
 `status` is 'running', 'finished' or 'failed', `t` and `y` read the state.
+
+With an extension of the richer model on (params.EXTENSION_FIELDS), each
+step goes to richer_model.RicherModel instead, at the same dt; with all of
+them off this module's own stages run, so the paper's model is unchanged.
+With couple_shaft, omega is a sixth state element (see RicherModel).
 """
 from __future__ import annotations
 
@@ -16,8 +21,9 @@ import math
 import numpy as np
 
 from .dynamics import Coefficients, initial_state, reactions
-from .omega_law import OmegaRamp, brake_law
+from .omega_law import OmegaRamp, brake_law, torque_law
 from .params import RigParams
+from .richer_model import RicherModel, shaft_torque
 
 
 # The stages, written out per subsystem: x and z are decoupled and omega does
@@ -85,9 +91,24 @@ class RigIntegrator:
         self.omega_law = omega_law if omega_law is not None else brake_law(params)
         self.t_start = self.omega_law.t_start
         self.step_count = 0
+        # couple_shaft holds from construction, as it sets the state's length:
+        # omega is then state[5], free under shaft_torque while torque-commanded
+        # (the parameters' brake_torque unless a law is given) and prescribed
+        # by omega_law while shaft_torque is None.
+        self.coupled = params.couple_shaft
+        self.shaft_torque = None
         self.state = initial_state(params)
+        if self.coupled:
+            self.state.append(self.omega_law.at(self.t_start)[0])
+            if omega_law is None:
+                self.shaft_torque = shaft_torque(params.omega0, params.brake_torque)
+        self.richer = self._richer_model(params)
         self.status = 'running'
         self.message = None
+
+    def _richer_model(self, params: RigParams) -> RicherModel | None:
+        """The richer model if any extension is on (or the shaft was built coupled)."""
+        return RicherModel(params) if params.extensions_on or self.coupled else None
 
     @property
     def t(self) -> float:
@@ -101,9 +122,27 @@ class RigIntegrator:
         """Apply new coefficients from the next step on (the state is kept)."""
         self.params = params
         self.coefficients = Coefficients.of(params)
+        self.richer = self._richer_model(params)
+
+    def apply_brake_torque(self, brake_torque: float) -> None:
+        """Torque-command the shaft from now (> 0 brakes, < 0 drives): a new
+        brake law, or, for a coupled shaft, a torque it turns under."""
+        omega, _ = self.omega()
+        if self.coupled:
+            self.shaft_torque = shaft_torque(omega, brake_torque)
+            self.state[5] = omega
+        else:
+            self.omega_law = torque_law(omega, brake_torque, self.params.shaft_inertia, self.t)
+
+    def prescribe_omega(self, law: OmegaRamp) -> None:
+        """omega follows `law` from now (a coupled shaft too)."""
+        self.omega_law = law
+        self.shaft_torque = None
 
     def advance(self, t: float, state, h: float) -> tuple[float, ...]:
         """One RK4 step of size h from (t, state); commits nothing."""
+        if self.richer is not None:
+            return self.richer.advance(t, state, h, self.omega_law, self.shaft_torque)
         c = self.coefficients
         at = self.omega_law.at
         w1, _ = at(t)
@@ -131,10 +170,15 @@ class RigIntegrator:
 
     def omega(self) -> tuple[float, float]:
         """(omega, omega_dot) now."""
+        if self.richer is not None:
+            return self.richer.shaft_motion(self.t, self.state, self.omega_law,
+                                            self.shaft_torque)
         return self.omega_law.at(self.t)
 
     def reactions(self) -> tuple[float, float]:
-        """(R_y, R_z) now, N."""
+        """(R_y, R_z) now, N (R_z normal to an inclined rod)."""
+        if self.richer is not None:
+            return self.richer.reactions(self.t, self.state, self.omega_law, self.shaft_torque)
         omega, omega_dot = self.omega_law.at(self.t)
         _, x, xdot, z, _ = self.state
         return reactions(self.coefficients, omega, omega_dot, x, xdot, z)

@@ -3,6 +3,11 @@
 The field names are the public contract: the simulator node declares a ROS
 parameter of the same name for each, with the unit, description and range
 given in FIELDS, so the ROS descriptors and this validation never disagree.
+
+EXTENSION_FIELDS are the richer model's switches (dry friction, an inclined
+rod, a shaft coupled to the bead; richer_model.py), all off by default so the
+paper's cases stay exact. They are a table of their own because the nodes do
+not declare them yet: ALL_FIELDS is both tables, what RigParams holds.
 """
 from __future__ import annotations
 
@@ -18,6 +23,7 @@ class FieldSpec:
     description: str
     low: float
     high: float
+    kind: type = float  # float, or bool for a switch (low and high are then False, True)
 
 
 # Inclusive ranges, so a ROS FloatingPointRange can state them exactly.
@@ -44,6 +50,24 @@ FIELDS: dict[str, FieldSpec] = {
     'zdot0': FieldSpec('m/s', 'initial vertical hub velocity', -1e4, 1e4),
 }
 
+# The richer model (richer_model.py). Each is off at its default; then the
+# integrator runs the paper's model on its own code path, bit for bit.
+EXTENSION_FIELDS: dict[str, FieldSpec] = {
+    'friction_static': FieldSpec('dimensionless', 'Coulomb static friction coefficient mu_s: '
+                                 'the bead sticks while the other axial forces stay within '
+                                 'mu_s*N, N = |(R_y, R_z)| (0: off)', 0.0, 10.0),
+    'friction_kinetic': FieldSpec('dimensionless', 'Coulomb kinetic friction coefficient mu_k '
+                                  '<= mu_s: a sliding bead feels mu_k*N against its velocity '
+                                  '(0: off)', 0.0, 10.0),
+    'incline': FieldSpec('rad', 'tilt of the rod: positive lifts the +x end, so gravity adds '
+                         '-g*sin(incline) along the rod and the rod carries R_z*cos(incline) '
+                         'normal to it (0: level, the paper\'s rod)', -math.pi / 2, math.pi / 2),
+    'couple_shaft': FieldSpec('bool', 'torque-commanded shaft free under the bead\'s reaction: '
+                              '(J_z + m x^2) omega\' = tau - 2 m x xdot omega, omega a state '
+                              '(false: omega prescribed, the paper\'s model)', False, True, bool),
+}
+ALL_FIELDS: dict[str, FieldSpec] = {**FIELDS, **EXTENSION_FIELDS}
+
 
 @dataclass(frozen=True)
 class RigParams:
@@ -68,18 +92,28 @@ class RigParams:
     v0: float = 1.0
     z0: float = 0.0
     zdot0: float = 0.0
+    # The richer model, off (EXTENSION_FIELDS).
+    friction_static: float = 0.0
+    friction_kinetic: float = 0.0
+    incline: float = 0.0
+    couple_shaft: bool = False
 
     def __post_init__(self):
-        for name in FIELDS:
+        for name, spec in ALL_FIELDS.items():
             problem = field_problem(name, getattr(self, name))
             if problem:
                 raise ValueError(problem)
             # Store plain floats: an int or numpy scalar would leak into messages.
-            object.__setattr__(self, name, float(getattr(self, name)))
+            object.__setattr__(self, name, spec.kind(getattr(self, name)))
         if abs(self.x0) >= self.half_length:
             raise ValueError(
                 f'x0 = {self.x0} m: must satisfy |x0| < half_length = {self.half_length} m '
                 '(the bead starts between the end stops)')
+        if self.friction_kinetic > self.friction_static:
+            raise ValueError(
+                f'friction_kinetic = {self.friction_kinetic}: must not exceed friction_static '
+                f'= {self.friction_static} (a bead that slides from rest feels less friction '
+                'than held it)')
 
     # Derived quantities, named as in the paper.
     @property
@@ -104,6 +138,18 @@ class RigParams:
         """The paper's mu = axial_force/mass, m/s^2."""
         return self.axial_force / self.mass
 
+    @property
+    def extensions_on(self) -> tuple[str, ...]:
+        """Names of the richer model's switches that are not at their off value."""
+        return tuple(name for name in EXTENSION_FIELDS
+                     if getattr(self, name) != getattr(RigParams, name))
+
+    def require_paper_model(self, what: str) -> None:
+        """ValueError naming `what` unless every extension is off."""
+        if self.extensions_on:
+            raise ValueError(f'{what} is the paper\'s model only: '
+                             f'{", ".join(self.extensions_on)} must be off (0 / false)')
+
     def replace(self, **changes) -> 'RigParams':
         """A validated copy with some fields changed."""
         return dataclasses.replace(self, **changes)
@@ -111,9 +157,11 @@ class RigParams:
 
 def field_problem(name: str, value) -> str | None:
     """Why `value` is not acceptable for field `name`, or None if it is."""
-    spec = FIELDS.get(name)
+    spec = ALL_FIELDS.get(name)
     if spec is None:
-        return f'{name}: unknown rig parameter (known: {", ".join(FIELDS)})'
+        return f'{name}: unknown rig parameter (known: {", ".join(ALL_FIELDS)})'
+    if spec.kind is bool:  # a switch: refuse 0/1 and strings rather than guess
+        return None if isinstance(value, bool) else f'{name} = {value!r}: must be a bool'
     # bool is an int to Python, and a string is no number: refuse both
     # rather than read True as 1 kg.
     if isinstance(value, bool) or not isinstance(value, numbers.Real):

@@ -26,7 +26,7 @@ from scipy.optimize import brentq
 from .dynamics import reactions
 from .integrator import RigIntegrator
 from .omega_law import OmegaRamp, setpoint_law, torque_law
-from .params import FIELDS, RigParams, field_problem
+from .params import ALL_FIELDS, RigParams, field_problem
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3  # DiagnosticStatus.OK, WARN, ERROR, STALE
 LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
@@ -64,7 +64,7 @@ OWN_PARAMETERS = {**LIMIT_PARAMETERS, **MONITOR_PARAMETERS}
 
 def parameter_problem(name: str, value) -> str | None:
     """Why `value` is not acceptable for monitor parameter `name`, or None."""
-    if name in FIELDS:
+    if name in ALL_FIELDS:
         return field_problem(name, value)
     if name not in OWN_PARAMETERS:
         return f'{name}: unknown monitor parameter'
@@ -110,10 +110,10 @@ class MonitorConfig:
 
     def replace(self, **changes) -> 'MonitorConfig':
         """A validated copy; RigParams fields go to `rig`, the rest to the monitor."""
-        unknown = sorted(set(changes) - set(FIELDS) - set(OWN_PARAMETERS))
+        unknown = sorted(set(changes) - set(ALL_FIELDS) - set(OWN_PARAMETERS))
         if unknown:
             raise ValueError(f'unknown monitor parameter(s) {", ".join(unknown)}')
-        rig = {name: value for name, value in changes.items() if name in FIELDS}
+        rig = {name: value for name, value in changes.items() if name in ALL_FIELDS}
         own = {name: value for name, value in changes.items() if name in OWN_PARAMETERS}
         return dataclasses.replace(self, rig=self.rig.replace(**rig) if rig else self.rig,
                                    **own)
@@ -197,7 +197,7 @@ def forecast(config: MonitorConfig, state: RigState, command=None,
     law_text = describe_command(command or ('brake_torque', config.rig.brake_torque))
     law = omega_law_for(config, command, state.omega, state.t)
     integrator = RigIntegrator(config.rig, step, law)
-    integrator.state[:] = [state.theta, state.x, state.xdot, state.z, state.zdot]
+    integrator.state[:5] = [state.theta, state.x, state.xdot, state.z, state.zdot]
     coefficients = integrator.coefficients
     length, ry_limit = config.rig.half_length, config.ry_limit
 

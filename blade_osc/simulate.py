@@ -12,6 +12,11 @@ stepping RigIntegrator to rounding (test_simulate_equals_stepping).
 The run stops where the paper stops it: the first time |x| reaches the end of
 the rod, located inside that step by re-integrating it with a shorter RK4
 step, so the exit time is as accurate as the integrator, not rounded to dt.
+
+The richer model (any of params.EXTENSION_FIELDS on) is not linear: then
+simulate() steps RigIntegrator one step at a time instead, with the same
+exit location. R_z is then the reaction normal to an inclined rod, and a
+coupled shaft's omega comes from the state.
 """
 from __future__ import annotations
 
@@ -89,10 +94,12 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
         raise ValueError(f't_end = {t_end} s: must be a finite number > 0')
     if not (math.isfinite(dt) and 0.0 < dt <= t_end):
         raise ValueError(f'dt = {dt} s: must be a finite number in (0, t_end]')
-    law = omega_law if omega_law is not None else brake_law(params)
-    if law.t_start != 0.0:
-        raise ValueError(f'omega_law starts at t = {law.t_start} s; simulate() starts at 0')
+    if omega_law is not None and omega_law.t_start != 0.0:
+        raise ValueError(f'omega_law starts at t = {omega_law.t_start} s; simulate() starts at 0')
     n_steps = int(math.ceil(t_end / dt - 1e-9))
+    if params.extensions_on:
+        return simulate_stepping(params, n_steps, dt, omega_law)
+    law = omega_law if omega_law is not None else brake_law(params)
     t = dt * np.arange(n_steps + 1, dtype=float)
     w1 = law.omega_array(t[:-1])
     w2 = law.omega_array(t[:-1] + 0.5 * dt)
@@ -131,3 +138,39 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
     R_y, R_z = reactions(c, omega, omega_dot, x, xdot, z)
     return Trajectory(t, x, xdot, z, zdot, theta, omega, omega_dot,
                       np.asarray(R_y), np.asarray(R_z), t_exit)
+
+
+def simulate_stepping(params: RigParams, n_steps: int, dt: float,
+                      omega_law: OmegaRamp | None = None) -> Trajectory:
+    """n_steps steps of RigIntegrator one by one (the richer model's path of
+    simulate()), ending at the first |x| = half_length as simulate() does."""
+    integrator = RigIntegrator(params, dt, omega_law)
+    richer = integrator.richer  # not None: an extension is on
+    length = params.half_length
+    t, rows, omegas, reaction_rows = [], [], [], []
+
+    def record(t_now, state):
+        args = (t_now, state, integrator.omega_law, integrator.shaft_torque)
+        t.append(t_now)
+        rows.append(tuple(state[:5]))
+        omegas.append(richer.shaft_motion(*args))
+        reaction_rows.append(richer.reactions(*args))
+    record(integrator.t, integrator.state)
+    t_exit = None
+    for _ in range(n_steps):
+        t_before, before = integrator.t, tuple(integrator.state)
+        if integrator.step():
+            raise FloatingPointError(integrator.message)
+        if abs(integrator.state[1]) < length:
+            record(integrator.t, integrator.state)
+            continue
+        def beyond(h):
+            return abs(integrator.advance(t_before, before, h)[1]) - length
+        h_exit = brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE)
+        t_exit = t_before + h_exit
+        record(t_exit, integrator.advance(t_before, before, h_exit))
+        break
+    theta, x, xdot, z, zdot = (np.array(column) for column in zip(*rows))
+    omega, omega_dot = (np.array(column) for column in zip(*omegas))
+    R_y, R_z = (np.array(column) for column in zip(*reaction_rows))
+    return Trajectory(np.array(t), x, xdot, z, zdot, theta, omega, omega_dot, R_y, R_z, t_exit)

@@ -25,6 +25,13 @@
     v0: 1.0
     z0: 0.0
     zdot0: 0.0
+    # Richer model (blade_osc.params.EXTENSION_FIELDS, README "Richer model (off by default)"):
+    # all off here, so the runs are the paper's. RigParams, simulate() and the Emulator take
+    # them; blade_sim does not declare them yet, so it runs with them off whatever is set here.
+    friction_static: 0.0  # Coulomb mu_s (dimensionless): stuck while |other axial force| <= mu_s*N
+    friction_kinetic: 0.0  # Coulomb mu_k <= mu_s (dimensionless): mu_k*N against the sliding
+    incline: 0.0  # rad; > 0 lifts the +x end of the rod: gravity adds -g*sin(incline) along it
+    couple_shaft: false  # true: a torque-commanded shaft turns under the bead's reaction
     # Commands: the simulator refuses larger ones; the monitor's interlock brakes with max_brake_torque.
     max_brake_torque: 10.0
     max_angular_accel: 1.0

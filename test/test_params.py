@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from blade_osc.params import FIELDS, field_problem, RigParams
+from blade_osc.params import ALL_FIELDS, EXTENSION_FIELDS, FIELDS, field_problem, RigParams
 
+# The paper's fields; test_richer_model.py checks EXTENSION_FIELDS the same way.
 NAMES = sorted(FIELDS)
 
 # Bounds whose neighbourhood needs a companion change to be valid on its own
@@ -16,8 +17,9 @@ COMPANION = {'x0': {'half_length': 1e3}}
 
 
 def test_fields_are_the_dataclass_fields():
-    assert set(FIELDS) == {f.name for f in dataclasses.fields(RigParams)}
-    for name, spec in FIELDS.items():
+    assert set(ALL_FIELDS) == {f.name for f in dataclasses.fields(RigParams)}
+    assert not set(FIELDS) & set(EXTENSION_FIELDS)
+    for name, spec in ALL_FIELDS.items():
         assert spec.low <= spec.high and spec.unit and spec.description, name
         default = getattr(RigParams(), name)
         assert spec.low <= default <= spec.high, name
@@ -30,8 +32,11 @@ def test_defaults_are_the_paper_sample_data():
     # x0 = 0, v0 = 1 (the forced case's initial state), z0 = zdot0 = 0.
     expected = dict(mass=1.0, k1=10.0, k2=10.0, damping=1.0, half_length=1.0,
                     shaft_height=3.0, omega0=3.0, shaft_inertia=1.0, brake_torque=0.3,
-                    axial_force=0.0, gravity=9.81, x0=0.0, v0=1.0, z0=0.0, zdot0=0.0)
+                    axial_force=0.0, gravity=9.81, x0=0.0, v0=1.0, z0=0.0, zdot0=0.0,
+                    # the richer model, off
+                    friction_static=0.0, friction_kinetic=0.0, incline=0.0, couple_shaft=False)
     assert dataclasses.asdict(p) == expected
+    assert p.extensions_on == ()
     assert p.q == pytest.approx(0.1, rel=1e-15)
     assert p.damping_rate == 1.0
     assert p.angular_accel == pytest.approx(-0.3)
@@ -165,7 +170,7 @@ def test_accept_iff_in_range(data, name):
 def test_in_range_combinations(values):
     if abs(values['x0']) < values['half_length']:
         p = RigParams(**values)
-        assert dataclasses.asdict(p) == values
+        assert {k: v for k, v in dataclasses.asdict(p).items() if k in FIELDS} == values
     else:
         with pytest.raises(ValueError, match='x0'):
             RigParams(**values)
