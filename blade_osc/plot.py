@@ -203,9 +203,9 @@ def build(bag: str | None, scenario: str | None, ry_limit: float | None = None,
         # The bag's own run is the line; the model of the scenario it ran adds markers.
         curves += model_curves(loaded.params, max(c.t[-1] for c in curves if c.panel == 'x'),
                                scenario, with_simulate=False)
-        title = f'bag {Path(bag).name}, with the closed form of {scenario}'
+        title = f'bag {bag}, with the closed form of {scenario}'
     else:
-        title = f'bag {Path(bag).name}'
+        title = f'bag {bag}'
     return figure(curves, title, length, ry_limit)
 
 

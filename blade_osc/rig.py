@@ -1,13 +1,21 @@
 """`rig`: the whole rig from one command, for a quick look without ROS tooling.
 
-Starts the simulator and the monitor as two processes (as a launch file
-would), watches their topics from a third node, prints a live status line and,
-at the end, a summary. On a full ROS 2 install the same is
-`ros2 launch blade_osc rig.launch.py`.
+Starts the simulator, the monitor, the recorder and the command player as
+processes of their own (as a launch file would), watches the rig's topics
+from a console node, prints a live status line (sim time, x, R_y, omega, the
+monitor's level) and, at the end, a summary (end-stop time, peak |x| and
+|R_y|, the worst monitor level) with the paths of the bag and of its figure.
 
-    rig                              # the default configuration (transient I), 10 s
-    rig --scenario transient_iv      # one of the paper's scenarios
-    rig --duration 0                 # run until Ctrl-C
+    rig                                   # transient I (config/rig.yaml), 10 s, recorded
+    rig --scenario transient_iv           # one of the paper's scenarios, for its duration
+    rig --profile omega_steps --topic omega_cmd   # a profile of config/profiles/ instead
+    rig --duration 0 --no-record          # run until Ctrl-C, nothing written
+    rig -o runs/mine --real-time-factor 5
+
+Each run writes into its own directory (default runs/<scenario>-<date>-<time>/):
+bag/ (rosbag2, MCAP: joint_states, reaction_wrench, /diagnostics, /clock) and
+figure.png (`plot` of the bag with the scenario's closed form). On a full ROS 2
+install `ros2 launch blade_osc rig.launch.py` starts the sim and the monitor.
 """
 from __future__ import annotations
 
@@ -17,35 +25,77 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from .dds import use_loopback_profile
-from .scenarios import config_dir, scenario_names
+from .scenarios import config_dir, load_scenario, scenario_names
 
+DEFAULT_SCENARIO = 'transient_i'  # what config/rig.yaml holds
 LEVEL_NAMES = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 
 
 def parse_args(argv):
     parser = argparse.ArgumentParser(prog='rig', description=__doc__.split('\n\n')[0])
-    parser.add_argument('--scenario', choices=scenario_names(),
-                        help='one of the paper\'s scenarios (default: config/rig.yaml alone)')
-    parser.add_argument('--duration', type=float, default=10.0,
-                        help='sim time to run, s (0: until Ctrl-C; default 10)')
+    parser.add_argument('--scenario', choices=scenario_names(), default=DEFAULT_SCENARIO,
+                        help=f'the paper\'s scenario to run and play (default {DEFAULT_SCENARIO})')
+    parser.add_argument('--profile', metavar='FILE',
+                        help='play this profile (config/profiles name or CSV path) instead of '
+                        'the scenario\'s brake torque; needs --topic')
+    parser.add_argument('--topic', choices=('brake_torque', 'omega_cmd'),
+                        help='the command topic of --profile')
+    parser.add_argument('--duration', type=float,
+                        help='sim time to run, s (0: until Ctrl-C; default: the scenario\'s)')
     parser.add_argument('--real-time-factor', type=float, default=1.0,
                         help='sim seconds per wall-clock second (default 1)')
-    parser.add_argument('--no-monitor', action='store_true', help='run the simulator alone')
-    return parser.parse_args(argv)
+    parser.add_argument('-o', '--output', type=Path,
+                        help='run directory to create (default runs/<scenario>-<date>-<time>)')
+    parser.add_argument('--no-record', action='store_true', help='no bag and no figure')
+    parser.add_argument('--no-monitor', action='store_true', help='run without the monitor')
+    parser.add_argument('--no-player', action='store_true',
+                        help='play nothing: the sim keeps the parameters\' brake torque')
+    args = parser.parse_args(argv)
+    if (args.profile is None) != (args.topic is None):
+        parser.error('--profile and --topic go together')
+    if args.duration is None:
+        args.duration = load_scenario(args.scenario).duration
+    if args.duration < 0 or not math.isfinite(args.duration):
+        parser.error(f'--duration {args.duration}: must be a finite number >= 0 s')
+    if not (math.isfinite(args.real_time_factor) and 0.01 <= args.real_time_factor <= 1000):
+        parser.error(f'--real-time-factor {args.real_time_factor}: must be in [0.01, 1000]')
+    if args.output is None:
+        args.output = Path('runs') / f'{args.scenario}-{time.strftime("%Y%m%d-%H%M%S")}'
+    if not args.no_record and args.output.exists():
+        parser.error(f'{args.output} exists already: choose a new run directory')
+    return args
 
 
-def node_command(module: str, args) -> list[str]:
-    # Both nodes read config/rig.yaml for their defaults; a scenario file overrides.
-    command = [sys.executable, '-m', module, '--ros-args']
-    if args.scenario:
-        command += ['--params-file', str(config_dir() / 'scenarios' / f'{args.scenario}.yaml')]
-    if module.endswith('sim_node'):
-        # Paused until every subscriber is connected, so the summary sees t = 0.
-        command += ['-p', 'start_paused:=true', '-p', f'duration:={args.duration}',
-                    '-p', f'real_time_factor:={args.real_time_factor}']
-    return command
+def node_commands(args) -> dict[str, list[str]]:
+    """The processes of the rig, by name, as `ros2 run` would start them."""
+    python = sys.executable
+    scenario = ['--params-file', str(config_dir() / 'scenarios' / f'{args.scenario}.yaml')]
+    # Every node reads config/rig.yaml for its defaults; the scenario file overrides.
+    # The sim starts paused until every subscriber is connected, so all see t = 0.
+    commands = {'sim': [python, '-m', 'blade_osc.sim_node', '--ros-args', *scenario,
+                        '-p', 'start_paused:=true', '-p', f'duration:={args.duration}',
+                        '-p', f'real_time_factor:={args.real_time_factor}']}
+    if not args.no_monitor:
+        commands['monitor'] = [python, '-m', 'blade_osc.monitor_node', '--ros-args', *scenario]
+    if not args.no_record:
+        commands['record'] = [python, '-m', 'blade_osc.record_node', '-o',
+                              str(args.output / 'bag')]
+    if not args.no_player:
+        source = (['--profile', args.profile, '--topic', args.topic] if args.profile
+                  else ['--scenario', args.scenario])
+        commands['player'] = [python, '-m', 'blade_osc.player_node', *source]
+    return commands
+
+
+def expected_subscribers(names) -> dict[str, int]:
+    """Subscriptions that must exist before t = 0 (the console's own included)."""
+    recorded = 'record' in names
+    return {'/joint_states': 1 + ('monitor' in names) + recorded,
+            '/reaction_wrench': 1 + ('monitor' in names) + recorded,
+            '/clock': ('player' in names) + recorded}
 
 
 class Watcher:
@@ -110,8 +160,10 @@ class Watcher:
 
 def start_when_connected(node, executor, subscribers, children, SetBool,
                          timeout: float = 30.0) -> bool:
-    """Wait until the sim publishes and the monitor and this node subscribe
-    to joint_states, then unpause the sim."""
+    """Wait until the sim publishes and every topic has its subscribers
+    ({topic: count}, or a count for /joint_states), then unpause the sim."""
+    if isinstance(subscribers, int):
+        subscribers = {'/joint_states': subscribers}
     client = node.create_client(SetBool, '/blade_sim/pause')
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -120,13 +172,44 @@ def start_when_connected(node, executor, subscribers, children, SetBool,
             print('rig: a node failed to start; see its messages above', file=sys.stderr)
             return False
         if (node.count_publishers('/joint_states') >= 1
-                and node.count_subscribers('/joint_states') >= subscribers
+                and all(node.count_subscribers(topic) >= count
+                        for topic, count in subscribers.items())
                 and client.service_is_ready()):
             future = client.call_async(SetBool.Request(data=False))
             executor.spin_until_future_complete(future, timeout_sec=5.0)
             return future.done() and future.result().success
     print(f'rig: the nodes did not connect within {timeout:.0f} s', file=sys.stderr)
     return False
+
+
+def stop_processes(children: dict) -> set[str]:
+    """SIGINT (Ctrl-C) to each, the recorder first so its bag closes while the
+    others still run; SIGKILL after 10 s. The names of those still running."""
+    interrupted = set()
+    for name in sorted(children, key=lambda name: name != 'record'):
+        child = children[name]
+        if child.poll() is None:
+            interrupted.add(name)
+            child.send_signal(signal.SIGINT)
+            try:
+                child.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
+    return interrupted
+
+
+def draw_figure(args) -> Path | None:
+    """The paper's panels of the recorded run, with the scenario's closed form."""
+    from .plot import build, write_png
+    path = args.output / 'figure.png'
+    try:
+        fig, _ = build(str(args.output / 'bag'), args.scenario)
+    except (ValueError, FileNotFoundError) as error:
+        print(f'rig: no figure: {error}', file=sys.stderr)
+        return None
+    write_png(fig, path)
+    return path
 
 
 def main(argv=None) -> int:
@@ -137,30 +220,33 @@ def main(argv=None) -> int:
 
     from std_srvs.srv import SetBool
 
+    if not args.no_record:
+        args.output.mkdir(parents=True)
     rclpy.init(args=['--ros-args'])
     node = rclpy.create_node('blade_rig_console')
     watcher = Watcher(node)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    modules = ['blade_osc.sim_node'] + ([] if args.no_monitor else ['blade_osc.monitor_node'])
-    children = [subprocess.Popen(node_command(module, args)) for module in modules]
-    if not start_when_connected(node, executor, len(modules), children, SetBool):
-        for child in children:
-            child.kill()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return 1
-    interactive = sys.stdout.isatty()
-    stopped = []
+    commands = node_commands(args)
+    children = {name: subprocess.Popen(command) for name, command in commands.items()}
+    stopped, interrupted = [], set()
     signal.signal(signal.SIGINT, lambda *_: stopped.append(True))
     signal.signal(signal.SIGTERM, lambda *_: stopped.append(True))
-    next_line = time.monotonic()
     try:
+        if not start_when_connected(node, executor, expected_subscribers(commands),
+                                    list(children.values()), SetBool):
+            return 1
+        interactive = sys.stdout.isatty()
+        next_line = time.monotonic()
         while not stopped:
             executor.spin_once(timeout_sec=0.05)
-            if any(child.poll() is not None for child in children):
-                print('\na node exited early; see its messages above', file=sys.stderr)
+            # The player exits by itself (0) once its profile is played.
+            failed = [name for name, child in children.items()
+                      if child.poll() is not None and not (name == 'player'
+                                                           and child.returncode == 0)]
+            if failed:
+                print(f'\nrig: {", ".join(failed)} exited early; see its messages above',
+                      file=sys.stderr)
                 break
             if time.monotonic() >= next_line:
                 next_line += 0.25 if interactive else 1.0
@@ -173,25 +259,26 @@ def main(argv=None) -> int:
         for _ in range(10):
             executor.spin_once(timeout_sec=0.05)
     finally:
-        for child in children:
-            if child.poll() is None:
-                child.send_signal(signal.SIGINT)
-        for child in children:
-            try:
-                child.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                child.kill()
+        interrupted = stop_processes(children)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     print()
     print(watcher.status_line())
     t_exit = watcher.t_end_stop or 'none (the bead stayed on the rod)'
-    print(f'summary: sim time {watcher.t:.3f} s, bead reached the end stop at t = {t_exit}, '
-          f'peak |x| = {watcher.peak_x:.4f} m, peak |R_y| = {watcher.peak_r_y:.3f} N, '
-          f'worst monitor level {LEVEL_NAMES.get(watcher.worst_level, "?")}')
-    codes = [child.returncode for child in children]
-    return 0 if all(code in (0, -signal.SIGINT) for code in codes) else 1
+    print(f'summary: {args.scenario}, sim time {watcher.t:.3f} s, bead reached the end stop at '
+          f't = {t_exit}, peak |x| = {watcher.peak_x:.4f} m, peak |R_y| = '
+          f'{watcher.peak_r_y:.3f} N, worst monitor level '
+          f'{LEVEL_NAMES.get(watcher.worst_level, "?")}')
+    if not args.no_record:
+        print(f'bag: {args.output / "bag"}')
+        figure = draw_figure(args)
+        if figure is not None:
+            print(f'figure: {figure}')
+    # A player stopped because the run ended before its profile did is no failure.
+    codes = {name: child.returncode for name, child in children.items()
+             if not (name == 'player' and name in interrupted)}
+    return 0 if all(code in (0, -signal.SIGINT) for code in codes.values()) else 1
 
 
 if __name__ == '__main__':

@@ -1,0 +1,89 @@
+"""The main job, `rig` (scripts/rig.sh): sim + monitor + record + player from
+one command, with a live status line, a summary, a bag and its figure. Run
+as a process, as the README's Quickstart runs it; its summary is checked
+against simulate() and its bag against what the sim must have published."""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import conftest
+from blade_osc.scenarios import load_scenario
+from blade_osc.simulate import simulate
+
+pytest.importorskip('rclpy')
+
+from blade_osc.record import read_bag  # noqa: E402
+
+PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
+
+
+def run_rig(tmp_path, *args, timeout=120):
+    run = tmp_path / 'run'
+    rig = subprocess.Popen([sys.executable, '-m', 'blade_osc.rig', '-o', str(run), *args],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           cwd=conftest.REPO, env=dict(os.environ, PYTHONUNBUFFERED='1'))
+    try:
+        # Once the bag exists every child is up: check their sockets while they run.
+        deadline = time.monotonic() + 60
+        while not (run / 'bag').exists() and rig.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)
+        if rig.poll() is None:
+            conftest.assert_loopback_only([rig.pid])
+        output, _ = rig.communicate(timeout=timeout)
+    finally:
+        if rig.poll() is None:
+            rig.kill()
+            rig.wait()
+    return rig.returncode, output, run
+
+
+def test_rig_runs_transient_iv_records_it_and_draws_it(tmp_path):
+    duration = 2.0
+    code, output, run = run_rig(tmp_path, '--scenario', 'transient_iv',
+                                '--duration', str(duration), '--real-time-factor', '4')
+    assert code == 0, output[-4000:]
+    params = load_scenario('transient_iv').params
+    reference = simulate(params, duration, 1e-3)
+
+    summary = re.search(r'summary: transient_iv, sim time ([\d.]+) s, bead reached the end stop '
+                        r'at t = ([\d.]+), peak \|x\| = ([\d.]+) m, peak \|R_y\| = ([\d.]+) N, '
+                        r'worst monitor level (\w+)', output)
+    assert summary, output[-4000:]
+    sim_time, t_exit, peak_x, peak_r_y, level = summary.groups()
+    assert float(sim_time) == pytest.approx(duration)
+    # The sim locates the end stop inside the step, as simulate() does (6 decimals printed).
+    assert float(t_exit) == pytest.approx(reference.t_exit, abs=2e-6)
+    assert float(peak_x) == pytest.approx(params.half_length)
+    # Before the exit R_y is the model's; after it the interlock brakes with
+    # max_brake_torque = 10 N*m at x = L: R_y = m*omega'*x = -10 N.
+    before_exit = reference.t <= reference.t_exit
+    assert float(peak_r_y) >= np.max(np.abs(reference.R_y[before_exit])) - 1e-3
+    assert float(peak_r_y) == pytest.approx(10.0, abs=1e-3)
+    assert level == 'ERROR'
+    assert re.search(r't = +[\d.]+ s +x = [+-][\d.]+ m +R_y = +[+-][\d.]+ N', output)  # status
+
+    assert f'bag: {run / "bag"}' in output and f'figure: {run / "figure.png"}' in output
+    joints = [(stamp, msg) for topic, _, stamp, msg in read_bag(run / 'bag', ['/joint_states'])]
+    samples = round(duration * 100) + 1  # publish_rate 100 Hz, t = 0 included
+    assert len(joints) == samples
+    stamps = [msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec for _, msg in joints]
+    assert stamps == [k * 10**7 for k in range(samples)]
+    recorded_x = np.array([msg.position[1] for _, msg in joints])
+    on_rod = reference.t[::10] < reference.t_exit
+    np.testing.assert_allclose(recorded_x[:len(on_rod)][on_rod], reference.x[::10][on_rod],
+                               atol=1e-12)
+    assert (run / 'figure.png').read_bytes()[:8] == PNG_SIGNATURE
+
+
+def test_rig_refuses_an_existing_run_directory(tmp_path):
+    (tmp_path / 'run').mkdir()
+    code, output, _ = run_rig(tmp_path, '--duration', '1', timeout=60)
+    assert code == 2 and 'exists already' in output
