@@ -54,6 +54,7 @@ from dataclasses import dataclass
 from scipy.optimize import brentq
 
 from .dynamics import Coefficients
+from .omega_law import OmegaRamp
 from .params import RigParams
 
 EVENT_TOLERANCE = 1e-14  # s, on the location of an event inside a step
@@ -200,7 +201,21 @@ class RicherModel:
         return min(found) if found else None
 
     def advance(self, t, state, h, law, torque) -> tuple:
-        """One step of size h from (t, state), events located; commits nothing."""
+        """One step of size h from (t, state), events located; commits nothing.
+
+        A prescribed law that stops inside the step (a brake reaching omega =
+        0, a setpoint reached) is split there, its ramp integrated up to the
+        stop: omega' jumps there, and with friction it enters N through R_y."""
+        t_stop = law.t_stop
+        if (torque is None or len(state) < 6) and t < t_stop <= t + h:
+            ramp = OmegaRamp(law.t_start, law.omega_start, law.rate)  # no stop
+            before = self._advance(t, state, t_stop - t, ramp, torque)
+            if len(before) == 6:
+                before = before[:5] + (law.omega_stop,)
+            return self._advance(t_stop, before, t + h - t_stop, law, torque)
+        return self._advance(t, state, h, law, torque)
+
+    def _advance(self, t, state, h, law, torque) -> tuple:
         s = tuple(state)
         elapsed = 0.0
         forced = None
