@@ -512,3 +512,132 @@ def test_energy_bookkeeping_in_the_inertial_frame(case):
     work = cumulative_simpson(power, x=times, initial=0.0)
     assert np.max(np.abs(energy - energy[0])) > 0.1  # something happens
     assert np.max(np.abs(energy - energy[0] - work)) <= TOL_ENERGY
+
+
+# -- simulate(), the closed form --------------------------------------------------------
+
+def test_simulate_steps_the_richer_model():
+    """With an extension on, simulate() is RigIntegrator step by step (equal
+    samples), omega and the reactions included, and it stops at the exit."""
+    p = STICK_SLIP.replace(incline=0.1, couple_shaft=True)
+    trajectory = simulate(p, 4.0, DT)
+    times, rows, integrator = stepped(p, 4.0)
+    assert np.array_equal(trajectory.t, times)
+    assert np.array_equal(np.column_stack([trajectory.theta, trajectory.x, trajectory.xdot,
+                                           trajectory.z, trajectory.zdot]), rows[:, :5])
+    assert np.array_equal(trajectory.omega, rows[:, 5])
+    assert trajectory.t_exit is None
+    assert (trajectory.omega_dot[-1], trajectory.R_y[-1], trajectory.R_z[-1]) == \
+        (integrator.omega()[1], *integrator.reactions())
+    thrown = simulate(p.replace(brake_torque=-3.0, friction_static=0.05,
+                                friction_kinetic=0.05), 10.0, DT)
+    assert thrown.t_exit is not None and abs(thrown.x[-1]) == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize('changes', [dict(friction_static=0.1), dict(incline=0.1),
+                                     dict(couple_shaft=True),
+                                     dict(friction_static=0.2, friction_kinetic=0.1)])
+def test_closed_form_raises_on_the_richer_model(changes):
+    p = RigParams(**changes)
+    for call in (lambda: closed_form(p, [0.5]), lambda: closed_form(p, [0.5], method='auto'),
+                 lambda: closed_form_fast(p, [0.5]), lambda: ClosedFormSolution(p)):
+        with pytest.raises(ValueError, match=r"closed form is the paper's model only: .*"
+                                             + next(iter(changes))):
+            call()
+
+
+# -- the emulator with the richer model on ------------------------------------------
+
+def test_emulator_coupled_shaft_follows_torque_and_omega_commands():
+    """couple_shaft: under a torque command omega is free, omega' from the
+    coupled equation; an omega command prescribes it again (the setpoint
+    law exactly); a torque command frees it from the speed it has. The brake
+    stops it and holds it; it never reverses. The state stays five long."""
+    p = RigParams(couple_shaft=True, brake_torque=0.0, x0=0.3, v0=0.5, damping=0.5)
+    em = Emulator(p, DT, Limits(max_angular_accel=2.0))
+
+    def coupled_omega_dot(torque):
+        _, x, v, _, _ = em.state
+        omega = em.omega()[0]
+        return (torque - 2 * p.mass * x * v * omega) / (p.shaft_inertia + p.mass * x * x)
+
+    em.advance(500)
+    assert len(em.state) == 5
+    assert em.omega()[1] == pytest.approx(coupled_omega_dot(0.0), abs=1e-15)
+    assert em.omega()[0] != p.omega0  # free: the bead's motion changed it
+
+    assert em.command_omega(5.0) is None
+    law = setpoint_law(em.omega()[0], 5.0, 2.0, em.t)
+    for _ in range(1500):
+        em.advance(1)
+        assert em.omega() == pytest.approx(law.at(em.t), abs=1e-12)
+    assert em.omega() == (5.0, 0.0)
+
+    assert em.command_brake_torque(2.0) is None
+    assert em.omega()[0] == 5.0
+    assert em.omega()[1] == pytest.approx(coupled_omega_dot(-2.0), rel=1e-12)
+    assert em.efforts()[0] == pytest.approx(-2.0, rel=1e-12)  # what the brake applies
+    omegas = []
+    for _ in range(6000):  # the bead rests on the stop: J_z + m L^2 = 2 kg m^2, 5 s
+        em.advance(1)
+        omegas.append(em.omega()[0])
+    omegas = np.array(omegas)
+    assert np.all(omegas >= 0.0) and omegas[-1] == 0.0
+    assert np.all(omegas[np.argmax(omegas == 0.0):] == 0.0)  # held once stopped
+    assert em.efforts()[0] == 0.0 and em.omega() == (0.0, 0.0)
+
+
+def test_emulator_timeout_brakes_a_coupled_shaft():
+    em = Emulator(RigParams(couple_shaft=True, brake_torque=-0.5), DT,
+                  Limits(max_brake_torque=3.0))
+    em.set_command_timeout(0.5)
+    em.advance(600)
+    assert em.timed_out and em.mode == 'timeout'
+    assert em.integrator.shaft_torque.brakes and em.integrator.shaft_torque.torque == -3.0
+
+
+def test_couple_shaft_applies_from_reset():
+    p = RigParams()
+    em = Emulator(p, DT)
+    em.advance(100)
+    em.set_params(p.replace(couple_shaft=True))
+    em.advance(100)
+    assert len(em.integrator.state) == 5 and em.omega()[1] == pytest.approx(-0.3)
+    em.reset()
+    assert len(em.integrator.state) == 6 and em.integrator.shaft_torque is not None
+
+
+def test_emulator_friction_efforts_and_stuck_bead():
+    """The bead's effort includes the rod's friction: while stuck the joint's
+    forces (spring, damper, friction) hold the bead against the centrifugal
+    force, effort = -m omega^2 x; sliding, friction is mu_k N against x'."""
+    em = Emulator(STICK_SLIP, DT)
+    stuck_seen = sliding_seen = 0
+    for _ in range(10000):
+        em.advance(1)
+        _, x, xdot, z, _ = em.state
+        bead = em.efforts()[1]
+        if xdot == 0.0:
+            assert bead == pytest.approx(-STICK_SLIP.mass * em.omega()[0] ** 2 * x, abs=1e-12)
+            stuck_seen += 1
+        else:
+            r_y, r_z = em.reactions()
+            spring = STICK_SLIP.axial_force - STICK_SLIP.k2 * x - STICK_SLIP.damping * xdot
+            friction = -STICK_SLIP.friction_kinetic * math.hypot(r_y, r_z) * math.copysign(1, xdot)
+            assert bead == pytest.approx(spring + friction, rel=1e-12, abs=1e-12)
+            sliding_seen += 1
+    assert stuck_seen > 1000 and sliding_seen > 1000
+
+
+@pytest.mark.parametrize('friction, released', [(0.0, True), (0.5, False)])
+def test_bounce_rest_releases_only_past_static_friction(friction, released):
+    """A bead resting on the +L stop (restitution 0, bounce mode) is pulled
+    inward by (k2 - m omega^2) L, 1 N at omega = 3 rising to 3.2 N at 2.6 rad/s
+    after 2 s of the weak brake. Without friction that frees it at once; with
+    mu_s = 0.5 the rod holds it, mu_s N >= mu_s m g = 4.9 N."""
+    p = RigParams(x0=0.9, v0=2.0, z0=-0.981, brake_torque=0.2, omega0=3.0,
+                  friction_static=friction, friction_kinetic=0.8 * friction)
+    em = Emulator(p, DT, Limits(end_stop='bounce', restitution=0.0))
+    em.advance(2000)
+    assert em.end_stop_hits == 1
+    assert (em.latched_at == 0.0) == released
