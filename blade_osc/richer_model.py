@@ -240,9 +240,8 @@ class RicherModel:
                 # left the located point a hair inside it.
                 a, _, _ = self.free_accel(t + elapsed, s, law, torque)
                 forced = 1 if a > 0.0 else -1
-            else:  # shaft_stop
+            else:  # shaft_stop: the bead decides afresh (a stuck one may be past its limit)
                 s = s[:5] + (0.0,)
-                forced = mode
         # A graze that keeps switching: take the rest of the step without events,
         # held if at rest (no chattering about v = 0).
         self.capped_steps += 1

@@ -25,7 +25,7 @@ from blade_osc.emulator import Emulator, Limits
 from blade_osc.integrator import RigIntegrator
 from blade_osc.omega_law import setpoint_law
 from blade_osc.params import EXTENSION_FIELDS, field_problem
-from blade_osc.richer_model import MAX_EVENTS, RicherModel
+from blade_osc.richer_model import RicherModel
 from blade_osc.simulate import simulate
 
 DT = 1e-3
@@ -641,3 +641,25 @@ def test_bounce_rest_releases_only_past_static_friction(friction, released):
     em.advance(2000)
     assert em.end_stop_hits == 1
     assert (em.latched_at == 0.0) == released
+
+
+@pytest.mark.parametrize('end_stop', ['halt', 'bounce'])
+@pytest.mark.parametrize('dt', [1e-3, 2e-2])
+def test_random_command_streams_with_every_extension_on(end_stop, dt):
+    """Seeded streams of brake, drive and omega commands on a rig with
+    friction, incline and a coupled shaft: the emulator never raises, the
+    state stays finite and on the rod, a stopped brake never reverses."""
+    rng = np.random.default_rng(11)
+    p = STICK_SLIP.replace(incline=0.2, couple_shaft=True, friction_static=0.4)
+    em = Emulator(p, dt, Limits(end_stop=end_stop, restitution=0.6))
+    for _ in range(300):
+        if rng.random() < 0.5:
+            assert em.command_brake_torque(float(rng.uniform(-3.0, 3.0))) is None
+        else:
+            assert em.command_omega(float(rng.uniform(0.0, 6.0))) is None
+        assert em.advance(int(rng.integers(0, 60))), em.failure
+        assert all(map(math.isfinite, em.state + em.omega() + em.efforts()))
+        assert abs(em.state[1]) <= p.half_length
+        if em.mode == 'torque' and em.command > 0.0:
+            assert em.omega()[0] >= 0.0  # every omega_cmd here is >= 0
+    assert em.integrator.richer.capped_steps == 0
