@@ -39,11 +39,12 @@ def descriptor(name: str, description: str, bounds, read_only: bool, value):
 
 def rig_parameter_specs(defaults: dict, read_only: set) -> dict:
     """declare_checked specs of every RigParams field: the default from
-    config/rig.yaml, description, unit and range from params.FIELDS."""
-    from .params import FIELDS, RigParams
+    config/rig.yaml, description, unit and range from params.ALL_FIELDS (the
+    paper's and the richer model's)."""
+    from .params import ALL_FIELDS, RigParams
     return {name: (defaults.get(name, getattr(RigParams, name)),
                    f'{spec.description}, {spec.unit}', (spec.low, spec.high), name in read_only)
-            for name, spec in FIELDS.items()}
+            for name, spec in ALL_FIELDS.items()}
 
 
 def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> None:

@@ -42,18 +42,20 @@ from .markers import rig_geometry, rig_markers
 from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
                            rig_parameter_specs, run_node)
 from .pacing import Pacer
-from .params import FIELDS, RigParams
+from .params import ALL_FIELDS, RigParams
 from .scenarios import config_dir, read_ros_parameters
 
 JOINT_NAMES = ['rotor_joint', 'bead_joint', 'lift_joint']
 HARDWARE_ID = 'blade_rig'
 # Applied from the next step.
-LIVE_FIELDS = {'damping', 'k1', 'k2', 'axial_force', 'gravity'}
-# Accepted at once, used from the next ~/reset: they define the start of a run.
-INITIAL_FIELDS = {'omega0', 'brake_torque', 'x0', 'v0', 'z0', 'zdot0'}
+LIVE_FIELDS = {'damping', 'k1', 'k2', 'axial_force', 'gravity',
+               'friction_static', 'friction_kinetic', 'incline'}
+# Accepted at once, used from the next ~/reset: they define the start of a run
+# (couple_shaft decides whether omega is a state of the integrator).
+INITIAL_FIELDS = {'omega0', 'brake_torque', 'x0', 'v0', 'z0', 'zdot0', 'couple_shaft'}
 # Read-only: they change what the monitor and the URDF assume about the rig.
 STRUCTURAL_FIELDS = {'mass', 'half_length', 'shaft_inertia', 'shaft_height'}
-assert LIVE_FIELDS | INITIAL_FIELDS | STRUCTURAL_FIELDS == set(FIELDS)
+assert LIVE_FIELDS | INITIAL_FIELDS | STRUCTURAL_FIELDS == set(ALL_FIELDS)
 
 # name: (default, description, range or choices, read_only)
 SIM_PARAMETERS = {
@@ -154,7 +156,7 @@ class SimRig(Entities):
         self.steps_per_publish = rate // publish_rate
         dt = 1.0 / rate
         try:
-            params = RigParams(**{name: get(name) for name in FIELDS})
+            params = RigParams(**{name: get(name) for name in ALL_FIELDS})
             limits = Limits(**{name: get(name) for name in LIMIT_NAMES})
         except ValueError as error:
             raise ConfigError(str(error)) from None
@@ -273,7 +275,7 @@ class SimRig(Entities):
     def _check_parameters(self, changes) -> SetParametersResult:
         if not self._ready:
             return SetParametersResult(successful=True)
-        rig = {c.name: c.value for c in changes if c.name in FIELDS}
+        rig = {c.name: c.value for c in changes if c.name in ALL_FIELDS}
         try:
             if rig:
                 self.emulator.params.replace(**rig)
@@ -292,7 +294,7 @@ class SimRig(Entities):
     def _apply_parameters(self, changes) -> None:
         if not self._ready:
             return
-        rig = {c.name: c.value for c in changes if c.name in FIELDS}
+        rig = {c.name: c.value for c in changes if c.name in ALL_FIELDS}
         if rig:
             self.emulator.set_params(self.emulator.params.replace(**rig))
             waiting = sorted(set(rig) & INITIAL_FIELDS)

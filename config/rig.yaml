@@ -26,8 +26,8 @@
     z0: 0.0
     zdot0: 0.0
     # Richer model (blade_osc.params.EXTENSION_FIELDS, README "Richer model (off by default)"):
-    # all off here, so the runs are the paper's. RigParams, simulate() and the Emulator take
-    # them; blade_sim does not declare them yet, so it runs with them off whatever is set here.
+    # all off here, so the runs are the paper's. The three numbers apply at the next step,
+    # couple_shaft at the next ~/reset.
     friction_static: 0.0  # Coulomb mu_s (dimensionless): stuck while |other axial force| <= mu_s*N
     friction_kinetic: 0.0  # Coulomb mu_k <= mu_s (dimensionless): mu_k*N against the sliding
     incline: 0.0  # rad; > 0 lifts the +x end of the rod: gravity adds -g*sin(incline) along it
@@ -43,6 +43,8 @@
     start_paused: false
     max_catch_up: 0.1
     max_omega: 100.0
+    marker_rate: 20.0  # Hz of wall time: rig_markers for RViz/Foxglove; 0: off
+    marker_force_scale: 0.05  # m/N: length of the reaction arrow
     end_stop: halt
     restitution: 0.5
     duration: 0.0

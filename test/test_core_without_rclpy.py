@@ -1,7 +1,8 @@
 """The physics core runs without ROS.
 
 Core modules are every blade_osc module except the ROS adapters (*_node.py,
-node_*.py such as node_runtime.py, and rig.py). They are imported in a subprocess whose sys.meta_path refuses
+node_*.py such as node_runtime.py, rig.py, and the message builders markers.py
+and cdr_template.py). They are imported in a subprocess whose sys.meta_path refuses
 rclpy, rosidl*, *_msgs and the other ROS Python packages, and their sources
 are checked for ROS imports, including ones inside functions.
 """
@@ -37,7 +38,7 @@ is_ros = namespace['is_ros']
 def is_adapter(path: Path) -> bool:
     """A ROS adapter module, allowed to import rclpy."""
     return (path.name.endswith('_node.py') or path.name.startswith('node_')
-            or path.name == 'rig.py')
+            or path.name in ('rig.py', 'markers.py', 'cdr_template.py'))
 
 
 def core_files() -> list[Path]:

@@ -53,6 +53,7 @@ from std_srvs.srv import SetBool, Trigger  # noqa: E402
 from ros_processes import NodeProcess
 from blade_osc.closed_form import closed_form  # noqa: E402
 from blade_osc.scenarios import load_scenario  # noqa: E402
+from blade_osc.simulate import simulate  # noqa: E402
 
 REPO = conftest.REPO
 CONFIG = REPO / 'config'
@@ -555,7 +556,8 @@ TRANSIENT_IV = CONFIG / 'scenarios' / 'transient_iv.yaml'
 RTF_I = 5.0
 # What the tests on the transient I sim may change, as the sim starts with it.
 RIG_I_SETTINGS = dict(damping=1.0, k2=10.0, x0=0.0, duration=10.0, max_angular_accel=1.0,
-                      real_time_factor=RTF_I)
+                      real_time_factor=RTF_I, friction_kinetic=0.0, friction_static=0.0,
+                      incline=0.0)
 
 
 def start_transient_i(sims, fresh: bool = False) -> Rig:
@@ -821,6 +823,31 @@ def test_live_parameter_changes_apply_from_the_next_step(rig):
     x_old, _ = closed_form(unchanged, [j.t - there.t for j in later])
     assert max(abs(j.x - xo) for j, xo in zip(later, x_old)) > 1e-3, \
         'the test cannot tell the new coefficients from the old'
+
+
+def test_richer_model_parameters_run_the_richer_model(rig):
+    """friction and incline are parameters of the sim: set live, the run is
+    simulate() of the richer model (an independent path: whole-run stepping,
+    not the node's wake-ups); mu_k > mu_s is refused with the reason."""
+    result = rig.set_parameter('friction_kinetic', 0.5)  # above friction_static = 0
+    assert not result.successful and 'friction_kinetic' in result.reason, result.reason
+    for name, value in (('friction_static', 0.3), ('friction_kinetic', 0.2), ('incline', 0.2)):
+        result = rig.set_parameter(name, value)
+        assert result.successful, result.reason
+    marks = rig.restart()
+    joints = [j for j in rig.run_until(marks, 3.0) if j.t <= 3.0]
+    params = transient_i().replace(friction_static=0.3, friction_kinetic=0.2, incline=0.2)
+    reference = simulate(params, 3.0, 1e-3)
+    stuck = np.diff(reference.x) == 0.0
+    assert stuck.sum() > 10 and (~stuck).sum() > 10, 'the run must both stick and slide'
+    index = {round(t * 1000): i for i, t in enumerate(reference.t)}
+    got = sample(joints, 60)
+    rows = [index[round(j.t * 1000)] for j in got]
+    assert max(abs(j.x - reference.x[i]) for j, i in zip(got, rows)) < 1e-12
+    assert max(abs(j.xdot - reference.xdot[i]) for j, i in zip(got, rows)) < 1e-12
+    paper = simulate(transient_i(), 3.0, 1e-3)
+    assert max(abs(j.x - paper.x[i]) for j, i in zip(got, rows)) > 1e-3, \
+        'the test cannot tell the richer model from the paper\'s'
 
 
 def test_initial_state_parameters_apply_from_the_next_reset(rig):
