@@ -9,8 +9,9 @@ fields sit in the bytes; each sample then packs its values there with
 serialized messages). Measured here: a JointState publish goes from about
 25 to 11 us. The offsets are found, not computed by hand: the template is
 serialized with marker values and each marker is looked up in the bytes, so
-the layout stays rclpy's. test_cdr_template checks the bytes equal
-rclpy.serialization.serialize_message of the same message for random values.
+the layout stays rclpy's. test_cdr_template checks, for random values, that
+the bytes deserialize to the message filled the slow way, at the length
+rclpy.serialization.serialize_message gives it.
 """
 from __future__ import annotations
 
@@ -32,8 +33,9 @@ def _marker(index: int) -> float:
 
 class CdrTemplate:
     """`fill(message, stamp, values)` sets a message's stamp (a
-    builtin_interfaces Time) and its `count` float64 values the slow way;
-    pack(sec, nanosec, values) returns the same message's CDR bytes fast."""
+    builtin_interfaces Time; it may be in several headers, as in a
+    MarkerArray) and its `count` float64 values the slow way; pack(sec,
+    nanosec, values) returns the same message's CDR bytes fast."""
 
     def __init__(self, message_type, fill: Callable, count: int):
         from builtin_interfaces.msg import Time
@@ -45,7 +47,7 @@ class CdrTemplate:
             raise RuntimeError(f'{message_type.__name__}: not little-endian CDR '
                                f'(encapsulation {data[:4].hex()}); publish messages instead')
         self.buffer = bytearray(data)
-        self.stamp_offset = self._find(STAMP.pack(SEC_MARKER, NANOSEC_MARKER))
+        self.stamp_offsets = self._find_all(STAMP.pack(SEC_MARKER, NANOSEC_MARKER))
         offsets = [self._find(DOUBLE.pack(marker)) for marker in markers]
         # Consecutive values that sit side by side are packed by one call.
         self.groups = []  # (struct, offset, first value index, value count)
@@ -56,14 +58,24 @@ class CdrTemplate:
                 start = i
 
     def _find(self, pattern: bytes) -> int:
-        offset = self.buffer.find(pattern)
-        if offset < 0 or self.buffer.find(pattern, offset + 1) >= 0:
+        offsets = self._find_all(pattern)
+        if len(offsets) != 1:
             raise RuntimeError('marker not found exactly once in the template message')
-        return offset
+        return offsets[0]
+
+    def _find_all(self, pattern: bytes) -> list[int]:
+        offsets, offset = [], self.buffer.find(pattern)
+        while offset >= 0:
+            offsets.append(offset)
+            offset = self.buffer.find(pattern, offset + 1)
+        if not offsets:
+            raise RuntimeError('stamp marker not found in the template message')
+        return offsets
 
     def pack(self, sec: int, nanosec: int, values) -> bytes:
         buffer = self.buffer
-        STAMP.pack_into(buffer, self.stamp_offset, sec, nanosec)
+        for offset in self.stamp_offsets:
+            STAMP.pack_into(buffer, offset, sec, nanosec)
         for packer, offset, first, end in self.groups:
             packer.pack_into(buffer, offset, *values[first:end])
         return bytes(buffer)

@@ -18,7 +18,11 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 NAMESPACE = 'blade_rig'
+FRAME = 'base'  # the URDF's root: z up, the shaft on the z axis
 SHAFT, ROD, END_STOPS, BEAD, REACTION = range(5)  # marker ids
+# rig_geometry's points, flattened in this order for a CdrTemplate.
+LINES = ('shaft', 'rod', 'end_stops', 'reaction')
+VALUE_COUNT = 3 + 6 * len(LINES)
 
 
 def rig_geometry(params, theta: float, x: float, z: float, r_y: float, r_z: float,
@@ -40,6 +44,24 @@ def rig_geometry(params, theta: float, x: float, z: float, r_y: float, r_z: floa
             'end_stops': [along_rod(-length), along_rod(length)],
             'bead': bead,
             'reaction': [bead, tuple(b + force_scale * f for b, f in zip(bead, force))]}
+
+
+def geometry_values(geometry: dict) -> tuple:
+    """The geometry as VALUE_COUNT floats: the bead, then each line's two points."""
+    values = list(geometry['bead'])
+    for name in LINES:
+        for point in geometry[name]:
+            values.extend(point)
+    return tuple(values)
+
+
+def fill_rig_markers(msg: MarkerArray, stamp: Time, values) -> None:
+    """`msg` = rig_markers of the geometry geometry_values() flattened (for cdr_template)."""
+    geometry = {'bead': tuple(values[0:3])}
+    for i, name in enumerate(LINES):
+        start = 3 + 6 * i
+        geometry[name] = [tuple(values[start:start + 3]), tuple(values[start + 3:start + 6])]
+    msg.markers = rig_markers(geometry, FRAME, stamp).markers
 
 
 def _marker(marker_id: int, kind: int, frame: str, stamp: Time, points, scale, rgba) -> Marker:

@@ -38,7 +38,7 @@ from visualization_msgs.msg import MarkerArray
 
 from .cdr_template import CdrTemplate
 from .emulator import END_STOPS, Emulator, Faults, Limits
-from .markers import rig_geometry, rig_markers
+from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometry
 from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
                            rig_parameter_specs, run_node)
 from .pacing import Pacer
@@ -194,6 +194,7 @@ class SimRig(Entities):
         self.joint_cdr = CdrTemplate(JointState, fill_joint_state, 9)
         self.wrench_cdr = CdrTemplate(WrenchStamped, fill_reaction_wrench, 2)
         self.clock_cdr = CdrTemplate(Clock, fill_clock, 0)
+        self.markers_cdr = CdrTemplate(MarkerArray, fill_rig_markers, VALUE_COUNT)
 
         if not getattr(self, '_parameter_callbacks_added', False):
             self.add_on_set_parameters_callback(self._check_parameters)
@@ -417,7 +418,7 @@ class SimRig(Entities):
         sec, nanosec, theta, x, z, r_y, r_z = self._last_published
         geometry = rig_geometry(self.emulator.params, theta, x, z, r_y, r_z,
                                 self._value('marker_force_scale'))
-        self.markers_pub.publish(rig_markers(geometry, 'base', Time(sec=sec, nanosec=nanosec)))
+        self.markers_pub.publish(self.markers_cdr.pack(sec, nanosec, geometry_values(geometry)))
 
     def _halt(self, reason: str) -> None:
         self.halt_reason = reason

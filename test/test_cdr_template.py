@@ -1,4 +1,6 @@
-"""The simulator's patched CDR bytes are exactly what rclpy serializes."""
+"""The simulator's patched CDR bytes are the messages rclpy would serialize:
+the same length, and they deserialize to the same message. (Not always the
+same bytes: rclpy leaves the alignment padding after a string uninitialised.)"""
 import math
 import random
 
@@ -8,12 +10,15 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from visualization_msgs.msg import MarkerArray
+
 from blade_osc.cdr_template import CdrTemplate
+from blade_osc.markers import VALUE_COUNT, fill_rig_markers
 from blade_osc.sim_node import (fill_clock, fill_joint_state, fill_reaction_wrench,
                                 stamp_of)
 
 CASES = [(JointState, fill_joint_state, 9), (WrenchStamped, fill_reaction_wrench, 2),
-         (Clock, fill_clock, 0)]
+         (Clock, fill_clock, 0), (MarkerArray, fill_rig_markers, VALUE_COUNT)]
 
 
 def random_double(rng):
@@ -27,16 +32,18 @@ def random_double(rng):
 def test_packed_bytes_equal_rclpy_serialization(message_type, fill, count):
     template = CdrTemplate(message_type, fill, count)
     rng = random.Random(1)
-    for step in range(2000):
+    for step in range(300 if message_type is MarkerArray else 2000):
         step_count = rng.randrange(0, 2**40)
         values = tuple(random_double(rng) for _ in range(count))
         stamp = stamp_of(step_count, 1000)
         expected = message_type()
         fill(expected, stamp, values)
         packed = template.pack(stamp.sec, stamp.nanosec, values)
-        assert packed == serialize_message(expected)
-        back = deserialize_message(packed, message_type)
-        assert back == expected
+        serialized = serialize_message(expected)
+        assert len(packed) == len(serialized)
+        # Through rclpy's own round trip, so float32 fields (colours) compare as stored.
+        assert deserialize_message(packed, message_type) == deserialize_message(serialized,
+                                                                                message_type)
 
 
 def test_values_land_in_their_fields():

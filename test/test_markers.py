@@ -60,6 +60,10 @@ def test_messages_and_the_urdf_root_frame():
         assert marker.color.a == 1.0 and marker.pose.orientation.w == 1.0
     bead = next(m for m in array.markers if m.id == markers.BEAD)
     assert (bead.pose.position.x, bead.pose.position.y, bead.pose.position.z) == g['bead']
+    # What the sim packs (cdr_template) is this message.
+    filled = markers.MarkerArray()
+    markers.fill_rig_markers(filled, stamp, markers.geometry_values(g))
+    assert filled == array
     # 'base' is the URDF's root: the link that is nobody's child.
     urdf = ElementTree.parse(conftest.REPO / 'urdf' / 'blade_rig.urdf').getroot()
     children = {j.find('child').get('link') for j in urdf.iter('joint')}
