@@ -138,13 +138,21 @@ def sim_command(executor: str, *parameters: str) -> list[str]:
     return ['env', f'BLADE_OSC_EXECUTOR={executor}'] + command
 
 
+def timer_floor(seconds: float, period: float) -> dict:
+    """The machine's timer floor (bench/timer_floor.py) at `period`, for `seconds`."""
+    output = subprocess.run([sys.executable, str(HERE / 'timer_floor.py'), str(seconds),
+                             str(period)], capture_output=True, text=True, check=True).stdout
+    return json.loads(output)
+
+
 def bench_real_time(short: bool, repeats: int) -> dict:
     seconds = 5.0 if short else 60.0
     results = {}
     bare = [sys.executable, str(HERE / 'bare_node.py')]
     for executor in ('events', 'single'):
         peers = [(f'sim_{executor}', sim_command(executor, 'integration_rate:=1000',
-                                                 'publish_rate:=1000', 'publish_clock:=false')),
+                                                 'publish_rate:=1000', 'publish_clock:=false',
+                                                 'marker_rate:=0.0')),
                  (f'bare_{executor}', bare + [executor, 'messages'])]
         if executor == 'events':  # the floor with the sim's way of publishing
             peers.append(('bare_events_cdr', bare + [executor, 'cdr']))
@@ -155,26 +163,49 @@ def bench_real_time(short: bool, repeats: int) -> dict:
             results[name] = {'runs': runs,
                              'cpu_percent': spread(r['cpu_percent'] for r in runs)}
             print(f'  {name}: cpu {results[name]["cpu_percent"]["median"]:.1f} %', flush=True)
+    floors = [timer_floor(min(seconds, 10.0), 1e-3) for _ in range(repeats)]
+    results['timer_floor'] = {'runs': floors,
+                              'period_p99_ms': spread(f['period_ms']['p99'] for f in floors)}
+    print(f'  timer floor (1 kHz sleep loop): period p99 '
+          f'{results["timer_floor"]["period_p99_ms"]["median"]:.3f} ms', flush=True)
     return results
 
 
 def bench_max_rtf(short: bool) -> dict:
-    seconds = 2.0 if short else 5.0
-    sustained, trials = 0.0, []
+    """Each real_time_factor for `seconds`, with the timer floor at the sim's
+    wake-up period for as long right after it. `strict`: the highest factor
+    with no overrun at all; `sustained`: the highest that keeps pace (no
+    catch-up throttling) with no more overruns per wake-up than the floor
+    misses slots (plus 0.1 % of wake-ups, for counting noise)."""
+    seconds = 3.0 if short else 10.0
+    strict = sustained = 0.0
+    strict_holds = True
+    trials = []
     for factor in (5, 10, 20, 50, 100, 200):
         run = run_loop(sim_command('events', 'publish_rate:=100', 'publish_clock:=true',
                                    f'real_time_factor:={float(factor)}'),
                        seconds, warmup=2.0, commands=False)
-        ok = run.get('overruns', 1) == 0 and run.get('catch_up_throttled', 1) == 0
-        trials.append({'real_time_factor': factor, 'overruns': run.get('overruns'),
-                       'throttled': run.get('catch_up_throttled'),
-                       'cpu_percent': run['cpu_percent'], 'sim_lag_s': run.get('sim_lag_s')})
-        print(f'  RTF {factor}: overruns {run.get("overruns")}, cpu {run["cpu_percent"]:.0f} %',
-              flush=True)
-        if not ok:
+        period = max(1.0 / (100 * factor), 1e-3)  # the sim's wake-up period (sim_node)
+        floor = timer_floor(seconds, period)
+        wakeups = seconds / period
+        overruns, throttled = run.get('overruns'), run.get('catch_up_throttled')
+        floor_rate = floor['missed_slots'] / floor['wakeups']
+        keeps_pace = overruns is not None and throttled == 0
+        within_floor = keeps_pace and overruns / wakeups <= floor_rate + 1e-3
+        trials.append({'real_time_factor': factor, 'overruns': overruns, 'throttled': throttled,
+                       'wakeups': wakeups, 'floor_missed_slots': floor['missed_slots'],
+                       'floor_wakeups': floor['wakeups'], 'cpu_percent': run['cpu_percent'],
+                       'sim_lag_s': run.get('sim_lag_s'), 'messages': run['messages']})
+        print(f'  RTF {factor}: overruns {overruns} of {wakeups:.0f} wake-ups (timer floor: '
+              f'{floor["missed_slots"]} of {floor["wakeups"]}), throttled {throttled}, '
+              f'cpu {run["cpu_percent"]:.0f} %', flush=True)
+        strict_holds = strict_holds and keeps_pace and overruns == 0
+        if strict_holds:
+            strict = factor
+        if not within_floor:
             break
         sustained = factor
-    return {'sustained': sustained, 'trials': trials}
+    return {'sustained': sustained, 'strict': strict, 'seconds': seconds, 'trials': trials}
 
 
 def bench_batch(short: bool) -> dict:
@@ -259,22 +290,34 @@ def main(argv=None) -> int:
     except ImportError as error:
         closed = {'error': f'not available: {error}'}
 
-    sim = loop['sim_events']['runs'][0]
+    sim_runs = loop['sim_events']['runs']
+    sim = sim_runs[0]
     sim_cpu = loop['sim_events']['cpu_percent']['median']
     floor_cpu = loop['bare_events']['cpu_percent']['median']
-    latency_p99 = sim.get('command_latency_ms', {}).get('p99', float('nan'))
+    cdr_floor_cpu = loop['bare_events_cdr']['cpu_percent']['median']
+    period_p99 = statistics.median(r['period_ms']['p99'] for r in sim_runs)
+    timer_p99 = loop['timer_floor']['period_p99_ms']['median']
+    latency_p99 = statistics.median(r.get('command_latency_ms', {}).get('p99', float('nan'))
+                                    for r in sim_runs)
     dop = batch['DOP853']['seconds']['median'] / batch['simulate']['seconds']['median']
     rows = [
         {'name': 'sim CPU / bare-rclpy floor (EventsExecutor)', 'measured': sim_cpu / floor_cpu,
          'target': '<= 1.3', 'unit': 'ratio', 'met': sim_cpu / floor_cpu <= 1.3},
-        {'name': 'publish period p99', 'measured': sim['period_ms']['p99'], 'target': '<= 1.3',
-         'unit': 'ms', 'met': sim['period_ms']['p99'] <= 1.3},
+        {'name': 'sim CPU / bare floor publishing CDR as the sim',
+         'measured': sim_cpu / cdr_floor_cpu, 'target': '<= 1.3', 'unit': 'ratio',
+         'met': sim_cpu / cdr_floor_cpu <= 1.3},
+        {'name': 'publish period p99', 'measured': period_p99, 'target': '<= 1.3',
+         'unit': 'ms', 'met': period_p99 <= 1.3},
+        {'name': 'publish period p99 / timer floor p99', 'measured': period_p99 / timer_p99,
+         'target': '<= 1.3', 'unit': 'ratio', 'met': period_p99 / timer_p99 <= 1.3},
         {'name': 'sim-time drift at the end', 'measured': abs(sim.get('drift_ms', float('nan'))),
          'target': '<= 1.0', 'unit': 'ms', 'met': abs(sim.get('drift_ms', 1e9)) <= 1.0},
         {'name': 'command -> state latency p99', 'measured': latency_p99, 'target': '<= 1.5',
          'unit': 'ms', 'met': latency_p99 <= 1.5},
-        {'name': 'sustained real-time factor', 'measured': float(rtf['sustained']),
+        {'name': 'sustained RTF (overruns <= timer floor)', 'measured': float(rtf['sustained']),
          'target': '>= 50', 'unit': 'x', 'met': rtf['sustained'] >= 50},
+        {'name': 'sustained RTF (no overrun at all)', 'measured': float(rtf['strict']),
+         'target': '>= 50', 'unit': 'x', 'met': rtf['strict'] >= 50},
         {'name': 'batch: DOP853 time / simulate() time', 'measured': dop, 'target': '>= 20',
          'unit': 'ratio', 'met': dop >= 20 and batch['simulate']['error'] <= 1e-9
          and batch['DOP853']['equal_error']},
@@ -289,11 +332,13 @@ def main(argv=None) -> int:
     Path(args.out).write_text(json.dumps(results, indent=1, default=float))
     print()
     print(table(rows))
-    print(f'\nsim: cpu {sim_cpu:.1f} %, bare floor {floor_cpu:.1f} %, '
+    print(f'\nsim: cpu {sim_cpu:.1f} %, bare floor {floor_cpu:.1f} % '
+          f'(CDR {cdr_floor_cpu:.1f} %), '
           f'SingleThreadedExecutor sim {loop["sim_single"]["cpu_percent"]["median"]:.1f} % '
           f'/ floor {loop["bare_single"]["cpu_percent"]["median"]:.1f} %; '
           f'period p50 {sim["period_ms"]["p50"]:.3f} ms max {sim["period_ms"]["max"]:.3f} ms; '
-          f'overruns {sim.get("overruns")}; RSS {sim["rss_mib"]["end"]:.1f} MiB '
+          f'timer floor p99 {timer_p99:.3f} ms; overruns {sim.get("overruns")}; '
+          f'RSS {sim["rss_mib"]["end"]:.1f} MiB '
           f'(growth {sim["rss_mib"]["growth"]:+.2f} MiB, peak {sim["rss_mib"]["peak"]:.1f})')
     print(f'batch: simulate {batch["simulate"]["seconds"]["median"] * 1e3:.2f} ms '
           f'(error {batch["simulate"]["error"]:.1e}), DOP853 '

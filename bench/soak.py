@@ -30,6 +30,10 @@ from blade_osc.dds import use_loopback_profile  # noqa: E402
 
 PUBLISH_RATE = 100  # Hz of sim time
 WARMUP = 5.0  # s of wall time before the first RSS reading
+# Wake-ups allowed to come a whole period late: on this 2-core VM a bare
+# 1 kHz clock_nanosleep loop (C or Python) already misses about 0.5 % of its
+# slots (README: Performance), and three busy processes share the cores here.
+OVERRUN_BUDGET = 0.01  # fraction of wake-ups
 
 
 def rss_mib(pid: int) -> float:
@@ -121,6 +125,12 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path) -> dict:
     }
     result['overruns'] = int(last_sim_status.get('overruns', -1))
     result['catch_up_throttled'] = int(last_sim_status.get('catch_up_throttled', -1))
+    # The sim wakes once a publish period of wall time, at most 1 kHz (sim_node).
+    wakeup_rate = min(PUBLISH_RATE * real_time_factor, 1000.0)
+    wakeups = wakeup_rate * duration / real_time_factor
+    result['overrun_fraction'] = result['overruns'] / wakeups
+    result['overrun_budget'] = OVERRUN_BUDGET
+    result['overruns_within_budget'] = 0 <= result['overrun_fraction'] <= OVERRUN_BUDGET
     return result
 
 

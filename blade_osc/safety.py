@@ -292,6 +292,11 @@ class SafetyMonitor:
         self.r_y: float | None = None
         self.received = dict.fromkeys(STREAMS)  # stream -> steady time of its last message
         self.first_received: float | None = None  # steady time of the first message of any stream
+        # Consecutive joint_states that repeat the previous state while the
+        # shaft turns: a frozen sensor (new stamps, old values). theta must
+        # move whenever omega != 0, so repeats then are no new data, and the
+        # stream is treated as silent since its last changing sample.
+        self.frozen_samples = 0
         self.command = None  # (topic, value) last seen; None: the parameters' brake_torque
         self.last_forecast: Forecast | None = None
         self._forecast_due = False
@@ -315,13 +320,18 @@ class SafetyMonitor:
     def on_joint_state(self, now: float, state: RigState) -> bool:
         """Take a joint_states sample. True if sim time went backwards: the rig
         was reset, which puts it back on the parameters' brake_torque law."""
-        restarted = self.state is not None and state.t < self.state.t
+        previous = self.state
+        restarted = previous is not None and state.t < previous.t
         if restarted:
             self.command = None
             self.last_forecast = None
+        frozen = (previous is not None and state.t > previous.t and state.omega != 0.0
+                  and state[1:] == previous[1:])
+        self.frozen_samples = self.frozen_samples + 1 if frozen else 0
         self.state = state
-        self._received('joint_states', now)
-        self._forecast_due = True
+        if not frozen:
+            self._received('joint_states', now)
+            self._forecast_due = True
         return restarted
 
     def on_reaction(self, now: float, r_y: float) -> None:
@@ -382,8 +392,8 @@ class SafetyMonitor:
         silences = self.silences(now)
         if self.first_received is not None and freshness_level(
                 silences.values(), config.stale_timeout) == STALE:
-            silent = ' or '.join(stream for stream, silence in silences.items()
-                                 if silence > config.stale_timeout)
+            silent = ' or '.join(self._stream_label(stream) for stream, silence
+                                 in silences.items() if silence > config.stale_timeout)
             return f'data STALE: no {silent} for more than {config.stale_timeout:g} s'
         return None
 
@@ -444,12 +454,19 @@ class SafetyMonitor:
             message = 'no data yet'
         elif level == STALE:
             message = 'silent: ' + ', '.join(
-                f'{stream} for {silence:.2f} s' + (' (never arrived)' if ages[stream] is None
-                                                   else '')
+                f'{self._stream_label(stream)} for {silence:.2f} s'
+                + (' (never arrived)' if ages[stream] is None else '')
                 for stream, silence in silences.items() if silence > timeout)
         else:
             message = 'fresh'
+        values['frozen_samples'] = str(self.frozen_samples)
         return Status(STATUS_NAMES[2], level, message, values)
+
+    def _stream_label(self, stream: str) -> str:
+        if stream == 'joint_states' and self.frozen_samples:
+            return (f'changing joint_states ({self.frozen_samples} frozen samples: the same '
+                    'state with new stamps while the shaft turns)')
+        return stream
 
     def _forecast_status(self) -> Status:
         config, interlock, result = self.config, self.interlock, self.last_forecast

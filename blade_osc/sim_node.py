@@ -178,8 +178,8 @@ class SimRig(Entities):
         self.diagnostics_pub = self._publisher(DiagnosticArray, '/diagnostics', reliable)
         self.clock_pub = (self._publisher(Clock, '/clock', reliable)
                           if get('publish_clock') else None)
-        self.markers_pub = (self._publisher(MarkerArray, 'rig_markers',
-                                            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        self.markers_pub = (self._publisher(MarkerArray, 'rig_markers', latest)
                             if get('marker_rate') > 0.0 else None)
         self._last_published = None  # (sec, nanosec, theta, x, z, R_y, R_z) for rig_markers
         self._own(self.create_subscription(Float64, 'brake_torque', self._on_brake_torque,

@@ -14,3 +14,20 @@ def test_batch_and_closed_form_benchmarks_run():
     assert batch['DOP853']['seconds']['median'] > 0
     closed = closed_form_bench.run(short=True)
     assert closed['speedup'] > 0 and closed['max_rel_error'] < 1e-9
+
+
+def test_real_time_loop_and_timer_floor_measurements_run():
+    """A short sim + probe run and the timer floor give figures (no timing is
+    asserted: that is the benchmark's job, on a quiet machine)."""
+    import run
+    sim = run.run_loop(run.sim_command('events', 'integration_rate:=1000', 'publish_rate:=1000',
+                                       'publish_clock:=false', 'marker_rate:=0.0'),
+                       2.0, warmup=2.0, commands=True)
+    assert sim['messages'] > 500  # ~2000 published in the window
+    assert sim['wrenches'] > 500
+    assert sim['overruns'] >= 0 and sim['catch_up_throttled'] >= 0
+    assert abs(sim['drift_ms']) < 1000.0 and sim['rss_mib']['peak'] > 0
+    assert sim['command_latency_ms']['count'] >= 3  # commands every 0.2 s, each seen
+    floor = run.timer_floor(0.5, 1e-3)
+    assert 0 <= floor['missed_slots'] < floor['wakeups'] <= 500
+    assert floor['period_ms']['p50'] > 0.5

@@ -301,3 +301,40 @@ def test_forecast_status_and_values():
     monitor.update_forecast()
     assert monitor.assess(0.0).statuses[3].message == 'forecast off'
     assert monitor.assess(0.0).levels[3] == OK
+
+
+def test_a_frozen_sensor_goes_stale_and_latches():
+    """New stamps, the same state, while the shaft turns: theta cannot stand
+    still at omega != 0, so the repeats are no data and joint_states goes
+    STALE after stale_timeout, as if silent (README: Fault injection)."""
+    monitor = SafetyMonitor(MonitorConfig(stale_timeout=0.5))
+    state = RigState(0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 3.0)
+    for k in range(11):  # 100 Hz of changing samples: theta advances
+        state = state._replace(t=0.01 * k, theta=0.03 * k)
+        monitor.on_joint_state(0.01 * k, state)
+        monitor.on_reaction(0.01 * k, 1.0)
+    assert monitor.assess(0.1).levels[2] == OK and monitor.frozen_samples == 0
+    for k in range(11, 71):  # frozen: only the stamp moves, for 0.6 s
+        monitor.on_joint_state(0.01 * k, state._replace(t=0.01 * k))
+        monitor.on_reaction(0.01 * k, 1.0)
+        if k == 55:  # 0.45 s after the last changing sample: not yet
+            assert monitor.assess(0.55).levels[2] == OK
+    assessment = monitor.assess(0.70)
+    assert monitor.frozen_samples == 60
+    assert assessment.levels[2] == STALE and assessment.tripped
+    assert 'frozen samples' in assessment.statuses[2].message
+    assert 'frozen samples' in monitor.interlock.reason
+    assert assessment.statuses[2].values['frozen_samples'] == '60'
+    # Values moving again: fresh, and ~/reset releases the interlock.
+    monitor.on_joint_state(0.71, state._replace(t=0.71, theta=state.theta + 0.01))
+    assert monitor.frozen_samples == 0 and monitor.assess(0.71).levels[2] == OK
+    assert monitor.reset_interlock(0.71)[0]
+
+
+def test_a_stopped_shaft_repeating_its_state_is_not_frozen():
+    """At omega = 0 with the bead at rest nothing moves: equal samples are true."""
+    monitor = SafetyMonitor(MonitorConfig(stale_timeout=0.5))
+    for k in range(100):
+        monitor.on_joint_state(0.01 * k, RigState(0.01 * k, 1.0, 0.2, 0.0, 0.0, 0.0, 0.0))
+        monitor.on_reaction(0.01 * k, 0.0)
+    assert monitor.frozen_samples == 0 and monitor.assess(0.99).levels[2] == OK
