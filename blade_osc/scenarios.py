@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-from .params import FIELDS, RigParams
+from .params import ALL_FIELDS, RigParams
 
 # Keys a scenario file may carry besides RigParams fields.
 SCENARIO_KEYS = {'duration'}
@@ -65,7 +65,7 @@ def load_scenario(name: str, **overrides) -> Scenario:
     if not path.is_file():
         raise ValueError(f'unknown scenario {name!r}; known: {", ".join(scenario_names())}')
     values = read_ros_parameters(path)
-    unknown = set(values) - set(FIELDS) - SCENARIO_KEYS
+    unknown = set(values) - set(ALL_FIELDS) - SCENARIO_KEYS
     if unknown:
         raise ValueError(f'{path}: unknown keys {sorted(unknown)}')
     duration = float(values.pop('duration', 10.0))
