@@ -153,6 +153,23 @@ class Managed:
         self._ready = False
 
 
+def use_realtime_priority(priority: int) -> tuple[bool, str]:
+    """Run every thread of this process under SCHED_FIFO at `priority`
+    (1-99; 0 leaves the default scheduling), so that the rig's wake-ups
+    preempt the other processes on a loaded machine, as a real-time control
+    loop is run. Threads started later inherit it. (done, what is in force)."""
+    import os
+    if priority == 0:
+        return True, 'SCHED_OTHER (default)'
+    try:
+        for thread in os.listdir('/proc/self/task'):
+            os.sched_setscheduler(int(thread), os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as error:
+        return False, (f'SCHED_OTHER (default): SCHED_FIFO {priority} refused ({error}); '
+                       'it needs CAP_SYS_NICE or an rtprio limit (/etc/security/limits.conf)')
+    return True, f'SCHED_FIFO {priority}'
+
+
 def make_executor(kind: str = 'events'):
     """'events': rclpy's EventsExecutor (measured at about a third of the
     SingleThreadedExecutor's CPU for a 1 kHz timer here); 'single': the

@@ -40,7 +40,7 @@ from .cdr_template import CdrTemplate
 from .emulator import END_STOPS, Emulator, Faults, Limits
 from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometry
 from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
-                           rig_parameter_specs, run_node)
+                           rig_parameter_specs, run_node, use_realtime_priority)
 from .pacing import Pacer
 from .params import ALL_FIELDS, RigParams
 from .scenarios import config_dir, read_ros_parameters
@@ -78,6 +78,8 @@ SIM_PARAMETERS = {
     'end_stop': ('halt', 'at |x| = L the bead halts there (halt) or rebounds (bounce)',
                  END_STOPS, False),
     'restitution': (0.5, 'rebound speed / impact speed for end_stop = bounce', (0.0, 1.0), False),
+    'realtime_priority': (0, 'SCHED_FIFO priority of the whole sim process (0: the default '
+                          'scheduling); needs CAP_SYS_NICE or an rtprio limit', (0, 99), True),
     'command_timeout': (0.0, 'brake with max_brake_torque when no valid command came for this '
                         'long, s of sim time (0: off)', (0.0, 1e6), False),
     'marker_rate': (20.0, 'rig_markers publications per second of wall-clock time (a view, '
@@ -154,6 +156,9 @@ class SimRig(Entities):
                               f'= {rate} Hz (states are published on whole steps)')
         self.integration_rate = rate
         self.steps_per_publish = rate // publish_rate
+        granted, self.scheduling = use_realtime_priority(get('realtime_priority'))
+        if not granted:
+            self.get_logger().warning(f'realtime_priority: {self.scheduling}')
         dt = 1.0 / rate
         try:
             params = RigParams(**{name: get(name) for name in ALL_FIELDS})
@@ -497,6 +502,7 @@ class SimRig(Entities):
                   'catch_up_throttled': str(self.pacer.throttled),
                   'lag_s': f'{max(0.0, self.pacer.lag(now, emulator.step_count)):.6f}',
                   'real_time_factor': f'{self.pacer.real_time_factor:g}',
+                  'scheduling': self.scheduling,
                   't_end_stop': ('' if emulator.t_end_stop is None
                                  else f'{emulator.t_end_stop:.6f}')}
         values.update({name: str(count) for name, count in emulator.counters().items()})
