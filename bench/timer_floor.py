@@ -2,7 +2,7 @@
 deadlines of a fixed period (no ROS, no work), as a peer for the simulator's
 publish period and overruns measured in the same run.
 
-    python bench/timer_floor.py SECONDS PERIOD_S
+    python bench/timer_floor.py SECONDS PERIOD_S [REALTIME_PRIORITY]
 
 Prints one JSON object: the periods between wake-ups (ms: p50, p99, max) and
 the missed slots, i.e. wake-ups that came a whole period or more late (the
@@ -18,6 +18,9 @@ import numpy as np
 
 def main():
     seconds, period = float(sys.argv[1]), float(sys.argv[2])
+    if len(sys.argv) > 3:  # the same scheduling as a sim with realtime_priority
+        from blade_osc.node_runtime import use_realtime_priority
+        use_realtime_priority(int(sys.argv[3]))
     period_ns = round(period * 1e9)
     slots = max(2, round(seconds / period))
     wakeups = []
