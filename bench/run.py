@@ -127,6 +127,7 @@ def run_loop(target: list[str], seconds: float, warmup: float = 2.0,
         result['overruns'] = int(last['overruns']) - int(first['overruns'])
         result['catch_up_throttled'] = (int(last['catch_up_throttled'])
                                         - int(first['catch_up_throttled']))
+        result['work_overruns'] = int(last['work_overruns']) - int(first['work_overruns'])
         result['sim_lag_s'] = float(last['lag_s'])
     return result
 
@@ -175,8 +176,9 @@ def bench_max_rtf(short: bool) -> dict:
     """Each real_time_factor for `seconds`, with the timer floor at the sim's
     wake-up period for as long right after it. `strict`: the highest factor
     with no overrun at all; `sustained`: the highest that keeps pace (no
-    catch-up throttling) with no more overruns per wake-up than the floor
-    misses slots (plus 0.1 % of wake-ups, for counting noise)."""
+    catch-up throttling, no wake-up whose own work outlasted its period) with
+    no more late wake-ups than the floor misses slots (plus 0.1 % of
+    wake-ups, for counting noise)."""
     seconds = 3.0 if short else 10.0
     strict = sustained = 0.0
     strict_holds = True
@@ -189,15 +191,18 @@ def bench_max_rtf(short: bool) -> dict:
         floor = timer_floor(seconds, period)
         wakeups = seconds / period
         overruns, throttled = run.get('overruns'), run.get('catch_up_throttled')
+        work_overruns = run.get('work_overruns')
         floor_rate = floor['missed_slots'] / floor['wakeups']
-        keeps_pace = overruns is not None and throttled == 0
+        keeps_pace = overruns is not None and throttled == 0 and work_overruns == 0
         within_floor = keeps_pace and overruns / wakeups <= floor_rate + 1e-3
         trials.append({'real_time_factor': factor, 'overruns': overruns, 'throttled': throttled,
+                       'work_overruns': work_overruns,
                        'wakeups': wakeups, 'floor_missed_slots': floor['missed_slots'],
                        'floor_wakeups': floor['wakeups'], 'cpu_percent': run['cpu_percent'],
                        'sim_lag_s': run.get('sim_lag_s'), 'messages': run['messages']})
         print(f'  RTF {factor}: overruns {overruns} of {wakeups:.0f} wake-ups (timer floor: '
-              f'{floor["missed_slots"]} of {floor["wakeups"]}), throttled {throttled}, '
+              f'{floor["missed_slots"]} of {floor["wakeups"]}), work overruns {work_overruns}, '
+              f'throttled {throttled}, '
               f'cpu {run["cpu_percent"]:.0f} %', flush=True)
         strict_holds = strict_holds and keeps_pace and overruns == 0
         if strict_holds:

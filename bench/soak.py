@@ -136,6 +136,7 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
     result['scheduling'] = last_sim_status.get('scheduling')
     result['overruns'] = int(last_sim_status.get('overruns', -1))
     result['catch_up_throttled'] = int(last_sim_status.get('catch_up_throttled', -1))
+    result['work_overruns'] = int(last_sim_status.get('work_overruns', -1))
     # The sim wakes once a publish period of wall time, at most 1 kHz (sim_node).
     wakeup_rate = min(PUBLISH_RATE * real_time_factor, 1000.0)
     wakeups = wakeup_rate * duration / real_time_factor

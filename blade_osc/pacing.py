@@ -17,11 +17,20 @@ class Pacer:
         self.steps_per_wakeup = steps_per_wakeup
         self.max_catch_up = max_catch_up
         # Wake-ups that found a whole extra period of steps due (a missed
-        # slot): jitter of a step or two is normal and not counted.
+        # slot, whoever was late: the OS, the host or this process).
         self.overruns = 0
+        # Wake-ups whose own work (integrating and publishing) took longer
+        # than the wake-up period: the rig cannot keep this rate.
+        self.work_overruns = 0
         self.throttled = 0  # wake-ups that hit max_catch_up (sim time lags the wall)
         self.anchor_ns = 0
         self.anchor_step = 0
+
+    def work_done(self, started_ns: int, ended_ns: int) -> None:
+        """Count a wake-up whose work took more than one wake-up period of wall time."""
+        period_ns = self.steps_per_wakeup * self.dt_ns / self.real_time_factor
+        if ended_ns - started_ns > period_ns:
+            self.work_overruns += 1
 
     def start(self, now_ns: int, step_count: int) -> None:
         self.anchor_ns, self.anchor_step = now_ns, step_count

@@ -350,8 +350,13 @@ class SimRig(Entities):
     def _on_wakeup(self) -> None:
         if self.paused or self.halt_reason:
             return
+        started = time.monotonic_ns()
+        self._integrate_and_publish(started)
+        self.pacer.work_done(started, time.monotonic_ns())
+
+    def _integrate_and_publish(self, now: int) -> None:
         emulator = self.emulator
-        due = self.pacer.steps_due(time.monotonic_ns(), emulator.step_count)
+        due = self.pacer.steps_due(now, emulator.step_count)
         duration = self._value('duration')
         if duration > 0.0:
             left = round(duration * self.integration_rate) - emulator.step_count
@@ -499,6 +504,7 @@ class SimRig(Entities):
         values = {'sim_time': f'{emulator.t:.6f}', 'mode': emulator.mode,
                   'command': f'{emulator.command:g}',
                   'overruns': str(self.pacer.overruns),
+                  'work_overruns': str(self.pacer.work_overruns),
                   'catch_up_throttled': str(self.pacer.throttled),
                   'lag_s': f'{max(0.0, self.pacer.lag(now, emulator.step_count)):.6f}',
                   'real_time_factor': f'{self.pacer.real_time_factor:g}',

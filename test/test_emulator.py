@@ -412,3 +412,12 @@ def test_set_real_time_factor_reanchors_without_a_jump(factor):
         expected_overruns += due >= 20
         count += due
     assert pacer.overruns == expected_overruns
+
+
+def test_work_overruns_count_wakeups_whose_work_outlasts_the_period():
+    # 10 steps of 1 ms per wake-up at RTF 2: a 5 ms wake-up period of wall time.
+    pacer = Pacer(1e-3, 2.0, steps_per_wakeup=10, max_catch_up=1000)
+    pacer.work_done(0, 5 * MS)  # exactly the period: kept up
+    assert pacer.work_overruns == 0
+    pacer.work_done(10 * MS, 15 * MS + 1)
+    assert pacer.work_overruns == 1 and pacer.overruns == 0  # a late start is counted apart
