@@ -174,14 +174,15 @@ def bench_real_time(short: bool, repeats: int) -> dict:
 
 def bench_max_rtf(short: bool) -> dict:
     """Each real_time_factor for `seconds`, with the timer floor at the sim's
-    wake-up period for as long right after it. `strict`: the highest factor
-    with no overrun at all; `sustained`: the highest that keeps pace (no
-    catch-up throttling, no wake-up whose own work outlasted its period) with
+    wake-up period for as long right after it, up to the first that loses
+    pace. Each result is the highest factor for which it and every lower one
+    held: `keeps_pace`, sim time kept up (no catch-up throttling);
+    `sustained`, that, no wake-up whose own work outlasted its period, and
     no more late wake-ups than the floor misses slots (plus 0.1 % of
-    wake-ups, for counting noise)."""
+    wake-ups, for counting noise); `strict`, that with no overrun at all."""
     seconds = 3.0 if short else 10.0
-    strict = sustained = 0.0
-    strict_holds = True
+    best = {'keeps_pace': 0.0, 'sustained': 0.0, 'strict': 0.0}
+    holding = dict.fromkeys(best, True)
     trials = []
     for factor in (5, 10, 20, 50, 100, 200):
         run = run_loop(sim_command('events', 'publish_rate:=100', 'publish_clock:=true',
@@ -193,8 +194,14 @@ def bench_max_rtf(short: bool) -> dict:
         overruns, throttled = run.get('overruns'), run.get('catch_up_throttled')
         work_overruns = run.get('work_overruns')
         floor_rate = floor['missed_slots'] / floor['wakeups']
-        keeps_pace = overruns is not None and throttled == 0 and work_overruns == 0
-        within_floor = keeps_pace and overruns / wakeups <= floor_rate + 1e-3
+        passed = {'keeps_pace': overruns is not None and throttled == 0}
+        passed['sustained'] = (passed['keeps_pace'] and work_overruns == 0
+                               and overruns / wakeups <= floor_rate + 1e-3)
+        passed['strict'] = passed['sustained'] and overruns == 0
+        for name in best:
+            holding[name] = holding[name] and passed[name]
+            if holding[name]:
+                best[name] = float(factor)
         trials.append({'real_time_factor': factor, 'overruns': overruns, 'throttled': throttled,
                        'work_overruns': work_overruns,
                        'wakeups': wakeups, 'floor_missed_slots': floor['missed_slots'],
@@ -202,15 +209,10 @@ def bench_max_rtf(short: bool) -> dict:
                        'sim_lag_s': run.get('sim_lag_s'), 'messages': run['messages']})
         print(f'  RTF {factor}: overruns {overruns} of {wakeups:.0f} wake-ups (timer floor: '
               f'{floor["missed_slots"]} of {floor["wakeups"]}), work overruns {work_overruns}, '
-              f'throttled {throttled}, '
-              f'cpu {run["cpu_percent"]:.0f} %', flush=True)
-        strict_holds = strict_holds and keeps_pace and overruns == 0
-        if strict_holds:
-            strict = factor
-        if not within_floor:
+              f'throttled {throttled}, cpu {run["cpu_percent"]:.0f} %', flush=True)
+        if not holding['keeps_pace']:
             break
-        sustained = factor
-    return {'sustained': sustained, 'strict': strict, 'seconds': seconds, 'trials': trials}
+    return {**best, 'seconds': seconds, 'trials': trials}
 
 
 def bench_batch(short: bool) -> dict:
@@ -323,6 +325,9 @@ def main(argv=None) -> int:
          'target': '>= 50', 'unit': 'x', 'met': rtf['sustained'] >= 50},
         {'name': 'sustained RTF (no overrun at all)', 'measured': float(rtf['strict']),
          'target': '>= 50', 'unit': 'x', 'met': rtf['strict'] >= 50},
+        {'name': 'RTF that keeps pace (no catch-up throttling)',
+         'measured': float(rtf['keeps_pace']), 'target': '>= 50', 'unit': 'x',
+         'met': rtf['keeps_pace'] >= 50},
         {'name': 'batch: DOP853 time / simulate() time', 'measured': dop, 'target': '>= 20',
          'unit': 'ratio', 'met': dop >= 20 and batch['simulate']['error'] <= 1e-9
          and batch['DOP853']['equal_error']},
