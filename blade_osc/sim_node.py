@@ -241,7 +241,6 @@ class SimRig(Entities):
         response.success, response.message = False, 'refused: the node is not active'
         return response
 
-
     def _start_pacer(self) -> None:
         """Run the schedule from the wake-up timer's next call on, from the
         current step: wake-ups then land just after step boundaries, so their
