@@ -128,6 +128,8 @@ def run_loop(target: list[str], seconds: float, warmup: float = 2.0,
         result['catch_up_throttled'] = (int(last['catch_up_throttled'])
                                         - int(first['catch_up_throttled']))
         result['work_overruns'] = int(last['work_overruns']) - int(first['work_overruns'])
+        # The span the counts cover (first to last 1 Hz diagnostics), s of sim time.
+        result['diagnostics_sim_s'] = float(last['sim_time']) - float(first['sim_time'])
         result['sim_lag_s'] = float(last['lag_s'])
     return result
 
@@ -190,7 +192,8 @@ def bench_max_rtf(short: bool) -> dict:
                        seconds, warmup=2.0, commands=False)
         period = max(1.0 / (100 * factor), 1e-3)  # the sim's wake-up period (sim_node)
         floor = timer_floor(seconds, period)
-        wakeups = seconds / period
+        # Over the span of the diagnostics the counts come from.
+        wakeups = run.get('diagnostics_sim_s', seconds * factor) / factor / period
         overruns, throttled = run.get('overruns'), run.get('catch_up_throttled')
         work_overruns = run.get('work_overruns')
         floor_rate = floor['missed_slots'] / floor['wakeups']

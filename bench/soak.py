@@ -78,6 +78,7 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
     processes = {name: subprocess.Popen(command, stdout=subprocess.DEVNULL,
                                         stderr=subprocess.DEVNULL)
                  for name, command in commands.items()}
+    floor = None
     result = {'seconds': seconds, 'real_time_factor': real_time_factor, 'duration': duration,
               'realtime_priority': realtime_priority}
     try:
@@ -105,6 +106,8 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
         result['alive'] = {name: p.poll() is None for name, p in processes.items()}
         result['timer_floor'] = json.loads(floor.communicate(timeout=60)[0])
     finally:
+        if floor is not None and floor.poll() is None:
+            floor.kill()  # still running only if the run failed
         for p in processes.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -141,8 +144,8 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
     wakeup_rate = min(PUBLISH_RATE * real_time_factor, 1000.0)
     wakeups = wakeup_rate * duration / real_time_factor
     result['overrun_fraction'] = result['overruns'] / wakeups
-    floor = result['timer_floor']
-    result['floor_missed_fraction'] = floor['missed_slots'] / floor['wakeups']
+    floor_run = result['timer_floor']
+    result['floor_missed_fraction'] = floor_run['missed_slots'] / floor_run['wakeups']
     result['overrun_budget'] = result['floor_missed_fraction'] + OVERRUN_BUDGET
     result['overruns_within_budget'] = 0 <= result['overrun_fraction'] <= result['overrun_budget']
     return result

@@ -47,7 +47,7 @@ class CdrTemplate:
             raise RuntimeError(f'{message_type.__name__}: not little-endian CDR '
                                f'(encapsulation {data[:4].hex()}); publish messages instead')
         self.buffer = bytearray(data)
-        self.stamp_offsets = self._find_all(STAMP.pack(SEC_MARKER, NANOSEC_MARKER))
+        self.stamp_offsets = self._find_all(STAMP.pack(SEC_MARKER, NANOSEC_MARKER), 'stamp')
         offsets = [self._find(DOUBLE.pack(marker)) for marker in markers]
         # Consecutive values that sit side by side are packed by one call.
         self.groups = []  # (struct, offset, first value index, value count)
@@ -58,18 +58,18 @@ class CdrTemplate:
                 start = i
 
     def _find(self, pattern: bytes) -> int:
-        offsets = self._find_all(pattern)
+        offsets = self._find_all(pattern, 'float64')
         if len(offsets) != 1:
             raise RuntimeError('marker not found exactly once in the template message')
         return offsets[0]
 
-    def _find_all(self, pattern: bytes) -> list[int]:
+    def _find_all(self, pattern: bytes, what: str) -> list[int]:
         offsets, offset = [], self.buffer.find(pattern)
         while offset >= 0:
             offsets.append(offset)
             offset = self.buffer.find(pattern, offset + 1)
         if not offsets:
-            raise RuntimeError('stamp marker not found in the template message')
+            raise RuntimeError(f'{what} marker not found in the template message')
         return offsets
 
     def pack(self, sec: int, nanosec: int, values) -> bytes:

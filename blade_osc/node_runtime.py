@@ -161,10 +161,19 @@ def use_realtime_priority(priority: int) -> tuple[bool, str]:
     import os
     if priority == 0:
         return True, 'SCHED_OTHER (default)'
+    threads = [int(thread) for thread in os.listdir('/proc/self/task')]
     try:
-        for thread in os.listdir('/proc/self/task'):
-            os.sched_setscheduler(int(thread), os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError) as error:
+        for thread in threads:
+            try:
+                os.sched_setscheduler(thread, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:
+                pass  # the thread ended meanwhile
+    except OSError as error:
+        for thread in threads:  # all or nothing, so `scheduling` tells the truth
+            try:
+                os.sched_setscheduler(thread, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
         return False, (f'SCHED_OTHER (default): SCHED_FIFO {priority} refused ({error}); '
                        'it needs CAP_SYS_NICE or an rtprio limit (/etc/security/limits.conf)')
     return True, f'SCHED_FIFO {priority}'

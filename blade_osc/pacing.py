@@ -20,16 +20,16 @@ class Pacer:
         # slot, whoever was late: the OS, the host or this process).
         self.overruns = 0
         # Wake-ups whose own work (integrating and publishing) took longer
-        # than the wake-up period: the rig cannot keep this rate.
+        # than the wall time its steps stand for: the rig cannot keep this rate.
         self.work_overruns = 0
         self.throttled = 0  # wake-ups that hit max_catch_up (sim time lags the wall)
         self.anchor_ns = 0
         self.anchor_step = 0
 
-    def work_done(self, started_ns: int, ended_ns: int) -> None:
-        """Count a wake-up whose work took more than one wake-up period of wall time."""
-        period_ns = self.steps_per_wakeup * self.dt_ns / self.real_time_factor
-        if ended_ns - started_ns > period_ns:
+    def work_done(self, started_ns: int, ended_ns: int, steps: int) -> None:
+        """Count a wake-up whose work on `steps` steps took longer than the wall
+        time they stand for (a catch-up of several periods may take as long)."""
+        if steps > 0 and ended_ns - started_ns > steps * self.dt_ns / self.real_time_factor:
             self.work_overruns += 1
 
     def start(self, now_ns: int, step_count: int) -> None:

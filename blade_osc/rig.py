@@ -115,6 +115,8 @@ class Watcher:
         self.t_end_stop = ''
         self.sim_message = ''
         self.frozen = False  # True once the run is over: levels no longer count
+        self.started = False  # set once the sim is unpaused
+        self.sim_stopped = False  # the sim said it paused (duration) or halted
         node.create_subscription(JointState, 'joint_states', self._on_joints,
                                  qos_profile_sensor_data)
         node.create_subscription(WrenchStamped, 'reaction_wrench', self._on_wrench,
@@ -145,6 +147,10 @@ class Watcher:
                 self.worst_level = max(self.worst_level, level)
             if status.name == 'blade_sim: simulator':
                 self.sim_message = status.message
+                # (t > 0: not a "paused" sent before the start that arrives late)
+                if self.started and self.t > 0 and status.message.startswith(('paused',
+                                                                              'halted')):
+                    self.sim_stopped = True
                 values = {kv.key: kv.value for kv in status.values}
                 self.t_end_stop = values.get('t_end_stop', self.t_end_stop)
 
@@ -159,14 +165,14 @@ class Watcher:
 
 
 def start_when_connected(node, executor, subscribers, children, SetBool,
-                         timeout: float = 30.0) -> bool:
+                         timeout: float = 30.0, stop_requested=lambda: False) -> bool:
     """Wait until the sim publishes and every topic has its subscribers
     ({topic: count}, or a count for /joint_states), then unpause the sim."""
     if isinstance(subscribers, int):
         subscribers = {'/joint_states': subscribers}
     client = node.create_client(SetBool, '/blade_sim/pause')
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not stop_requested():
         executor.spin_once(timeout_sec=0.05)
         if any(child.poll() is not None for child in children):
             print('rig: a node failed to start; see its messages above', file=sys.stderr)
@@ -199,6 +205,18 @@ def stop_processes(children: dict) -> set[str]:
     return interrupted
 
 
+def bag_peaks(bag: Path) -> tuple[float, float]:
+    """Peak |x| and |R_y| of every recorded sample."""
+    from .record import read_bag
+    peak_x = peak_r_y = 0.0
+    for topic, _, _, msg in read_bag(bag, ['/joint_states', '/reaction_wrench']):
+        if topic == '/joint_states':
+            peak_x = max(peak_x, abs(msg.position[1]))
+        else:
+            peak_r_y = max(peak_r_y, abs(msg.wrench.force.y))
+    return peak_x, peak_r_y
+
+
 def draw_figure(args) -> Path | None:
     """The paper's panels of the recorded run, with the scenario's closed form."""
     from .plot import build, write_png
@@ -228,14 +246,19 @@ def main(argv=None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     commands = node_commands(args)
-    children = {name: subprocess.Popen(command) for name, command in commands.items()}
+    # Each child in a session of its own: a Ctrl-C at the terminal reaches
+    # only this console, which stops the recorder first, then the others.
+    children = {name: subprocess.Popen(command, start_new_session=True)
+                for name, command in commands.items()}
     stopped, interrupted = [], set()
     signal.signal(signal.SIGINT, lambda *_: stopped.append(True))
     signal.signal(signal.SIGTERM, lambda *_: stopped.append(True))
     try:
         if not start_when_connected(node, executor, expected_subscribers(commands),
-                                    list(children.values()), SetBool):
+                                    list(children.values()), SetBool,
+                                    stop_requested=lambda: bool(stopped)):
             return 1
+        watcher.started = True
         interactive = sys.stdout.isatty()
         next_line = time.monotonic()
         while not stopped:
@@ -253,6 +276,8 @@ def main(argv=None) -> int:
                 print(watcher.status_line(), end='\r' if interactive else '\n', flush=True)
             if args.duration > 0 and watcher.t >= args.duration - 1e-9:
                 break
+            if watcher.sim_stopped:  # its duration, or a halt (the last sample may be lost)
+                break
         # Let the sim's last diagnostics (t_end_stop) arrive, but keep the
         # monitor's levels of the run: a paused sim goes STALE by design.
         watcher.frozen = True
@@ -266,10 +291,14 @@ def main(argv=None) -> int:
     print()
     print(watcher.status_line())
     t_exit = watcher.t_end_stop or 'none (the bead stayed on the rod)'
+    # The console's best-effort view may miss samples; the bag has them all.
+    peak_x, peak_r_y = ((watcher.peak_x, watcher.peak_r_y) if args.no_record
+                        else bag_peaks(args.output / 'bag'))
+    level = ('none (no monitor)' if args.no_monitor
+             else LEVEL_NAMES.get(watcher.worst_level, '?'))
     print(f'summary: {args.scenario}, sim time {watcher.t:.3f} s, bead reached the end stop at '
-          f't = {t_exit}, peak |x| = {watcher.peak_x:.4f} m, peak |R_y| = '
-          f'{watcher.peak_r_y:.3f} N, worst monitor level '
-          f'{LEVEL_NAMES.get(watcher.worst_level, "?")}')
+          f't = {t_exit}, peak |x| = {peak_x:.4f} m, peak |R_y| = {peak_r_y:.3f} N, '
+          f'worst monitor level {level}')
     if not args.no_record:
         print(f'bag: {args.output / "bag"}')
         figure = draw_figure(args)

@@ -349,9 +349,9 @@ class SimRig(Entities):
     def _on_wakeup(self) -> None:
         if self.paused or self.halt_reason:
             return
-        started = time.monotonic_ns()
+        started, steps_before = time.monotonic_ns(), self.emulator.step_count
         self._integrate_and_publish(started)
-        self.pacer.work_done(started, time.monotonic_ns())
+        self.pacer.work_done(started, time.monotonic_ns(), self.emulator.step_count - steps_before)
 
     def _integrate_and_publish(self, now: int) -> None:
         emulator = self.emulator

@@ -391,7 +391,7 @@ def test_pacer_jittered_wakeups_sum_to_target():
 
 
 @pytest.mark.parametrize('factor', [0.5, 4.0, 1.0])
-def test_set_real_time_factor_reanchors_without_a_jump(factor):
+def test_a_new_real_time_factor_reanchors_without_a_jump(factor):
     pacer = Pacer(1e-3, 1.0, steps_per_wakeup=10, max_catch_up=1000)
     pacer.start(0, 0)
     now = 123 * MS + 456_789  # between two steps
@@ -417,7 +417,15 @@ def test_set_real_time_factor_reanchors_without_a_jump(factor):
 def test_work_overruns_count_wakeups_whose_work_outlasts_the_period():
     # 10 steps of 1 ms per wake-up at RTF 2: a 5 ms wake-up period of wall time.
     pacer = Pacer(1e-3, 2.0, steps_per_wakeup=10, max_catch_up=1000)
-    pacer.work_done(0, 5 * MS)  # exactly the period: kept up
+    pacer.start(0, 0)
+    pacer.work_done(0, 5 * MS, 10)  # exactly the wall time of its steps: kept up
     assert pacer.work_overruns == 0
-    pacer.work_done(10 * MS, 15 * MS + 1)
-    assert pacer.work_overruns == 1 and pacer.overruns == 0  # a late start is counted apart
+    pacer.work_done(10 * MS, 15 * MS + 1, 10)
+    assert pacer.work_overruns == 1
+    # A late start (a whole period late) is an overrun, not a work overrun, and
+    # catching up its 20 steps in 6 ms is within their 10 ms of wall time.
+    assert pacer.steps_due(10 * MS, 0) == 20 and pacer.overruns == 1
+    pacer.work_done(10 * MS, 16 * MS, 20)
+    assert pacer.work_overruns == 1
+    pacer.work_done(20 * MS, 30 * MS, 0)  # nothing was due
+    assert pacer.work_overruns == 1
