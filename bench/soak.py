@@ -83,7 +83,8 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
               'realtime_priority': realtime_priority}
     try:
         # monitor + recorder subscribe to joint_states before t = 0
-        if not start_when_connected(node, executor, 2, list(processes.values()), SetBool):
+        if not start_when_connected(node, executor, {'/joint_states': 2},
+                                    list(processes.values()), SetBool):
             raise RuntimeError('the nodes did not connect')
         started = time.monotonic()
         # The timer floor under the same load, for as long as the run.

@@ -167,9 +167,7 @@ class Watcher:
 def start_when_connected(node, executor, subscribers, children, SetBool,
                          timeout: float = 30.0, stop_requested=lambda: False) -> bool:
     """Wait until the sim publishes and every topic has its subscribers
-    ({topic: count}, or a count for /joint_states), then unpause the sim."""
-    if isinstance(subscribers, int):
-        subscribers = {'/joint_states': subscribers}
+    ({topic: count}), then unpause the sim."""
     client = node.create_client(SetBool, '/blade_sim/pause')
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and not stop_requested():
