@@ -11,7 +11,7 @@ Topics (relative names, so a namespace or remapping moves them together):
   publishes   joint_states     sensor_msgs/JointState     rotor_joint, bead_joint, lift_joint
               reaction_wrench  geometry_msgs/WrenchStamped frame `rod`: force (0, R_y, R_z)
               /clock           rosgraph_msgs/Clock         when publish_clock
-              /diagnostics     diagnostic_msgs/DiagnosticArray  1 Hz and on a level change
+              /diagnostics     diagnostic_msgs/DiagnosticArray  diagnostics_rate Hz and on a level change
               rig_markers      visualization_msgs/MarkerArray  frame `base`, marker_rate Hz
 Services: ~/reset (Trigger), ~/pause (SetBool), ~/step (Trigger, only while paused).
 The README documents the parameters, efforts, QoS and what applies when.
@@ -84,6 +84,8 @@ SIM_PARAMETERS = {
                         'long, s of sim time (0: off)', (0.0, 1e6), False),
     'marker_rate': (20.0, 'rig_markers publications per second of wall-clock time (a view, '
                     'not data: the latest published state), Hz (0: off)', (0.0, 100.0), True),
+    'diagnostics_rate': (1.0, '/diagnostics publications per second of wall-clock time besides '
+                         'the ones on a change of level, Hz', (0.1, 100.0), True),
     'marker_force_scale': (0.05, 'length of the reaction arrow in rig_markers per newton, m/N',
                            (0.0, 100.0), False),
     # Fault injection: what is published, never the integrator's state.
@@ -212,7 +214,8 @@ class SimRig(Entities):
         """Start the clock (from the current sim time) and the publishing."""
         steady = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
         self.timer = self.create_timer(self._wakeup_period(), self._on_wakeup, clock=steady)
-        self.diagnostics_timer = self.create_timer(1.0, self._publish_diagnostics, clock=steady)
+        self.diagnostics_timer = self.create_timer(1.0 / self._value('diagnostics_rate'),
+                                                   self._publish_diagnostics, clock=steady)
         if self.markers_pub is not None:
             self.markers_timer = self.create_timer(1.0 / self._value('marker_rate'),
                                                    self._publish_markers, clock=steady)

@@ -45,6 +45,7 @@
     realtime_priority: 0  # 1-99: SCHED_FIFO for the sim process (needs CAP_SYS_NICE); 0: default
     max_omega: 100.0
     marker_rate: 20.0  # Hz of wall time: rig_markers for RViz/Foxglove; 0: off
+    diagnostics_rate: 1.0  # Hz of wall time, besides a publication on each change of level
     marker_force_scale: 0.05  # m/N: length of the reaction arrow
     end_stop: halt
     restitution: 0.5

@@ -264,22 +264,27 @@ def test_generated_bad_commands_to_the_real_sim(probe, processes, tmp_path):
     limits = Limits()
     refused = sum(1 for kind, v in commands if not (math.isfinite(v) and abs(v) <= (
         limits.max_brake_torque if kind == 'brake_torque' else limits.max_omega)))
-    sim = start_sim(processes, tmp_path, '-p', 'end_stop:=bounce')
+    # The sim's command subscriptions keep the last 10, as a ROS controller
+    # expects, so a burst of more than 10 while the sim is descheduled loses the
+    # oldest (seen on a loaded CI machine). Bursts of 9, each sent only when the
+    # diagnostics have counted the one before, can lose nothing.
+    sim = start_sim(processes, tmp_path, '-p', 'end_stop:=bounce', '-p', 'diagnostics_rate:=100.0')
     wait_connected(probe, processes)
     publishers = {'brake_torque': probe.brake_pub, 'omega_cmd': probe.omega_pub}
-    started = time.monotonic()
-    for i, (kind, value) in enumerate(commands):
-        publishers[kind].publish(Float64(data=value))
-        if i % 4 == 3:
-            time.sleep(0.004)  # ~1 kHz: within the keep-last-10 of a busy subscriber
-    print(f'\nbad input: {len(commands)} commands in {time.monotonic() - started:.1f} s, '
-          f'{refused} of them invalid')
 
-    def counted():
+    def counted(total):
         values = probe.last_status(SIM_STATUS)[2]
         return values and int(values['commands_accepted']) + int(values['commands_refused']) \
-            >= len(commands) and values
-    values = wait_until(counted, 'every command counted', TIMEOUT, processes.assert_alive)
+            >= total and values
+    started = time.monotonic()
+    for first in range(0, len(commands), 9):
+        for kind, value in commands[first:first + 9]:
+            publishers[kind].publish(Float64(data=value))
+        values = wait_until(lambda: counted(min(first + 9, len(commands))),
+                            f'commands {first}..{first + 8} counted', TIMEOUT,
+                            processes.assert_alive)
+    print(f'\nbad input: {len(commands)} commands in {time.monotonic() - started:.1f} s, '
+          f'{refused} of them invalid')
     assert int(values['commands_refused']) == refused, values
     assert int(values['commands_accepted']) == len(commands) - refused, values
     sim.assert_alive()
