@@ -29,7 +29,10 @@ from std_msgs.msg import Float64  # noqa: E402
 
 from blade_osc.node_runtime import make_executor  # noqa: E402
 
-COMMAND_PERIOD = 0.2  # s between commands
+# s between commands: 0.3 ms off a multiple of the 1 ms publish period, so the
+# commands land at ten evenly spread phases of it (a multiple would time one
+# phase only, set by when the processes happened to start).
+COMMAND_PERIOD = 0.2003
 TORQUES = (0.3, -0.3)  # alternate brake and drive, so omega stays near omega0
 STAMP = struct.Struct('<iI')  # header.stamp, right after the 4-byte CDR encapsulation
 # effort is the last field of a JointState: its three float64 are the last 24 bytes.

@@ -131,6 +131,12 @@ def run_loop(target: list[str], seconds: float, warmup: float = 2.0,
         # The span the counts cover (first to last 1 Hz diagnostics), s of sim time.
         result['diagnostics_sim_s'] = float(last['sim_time']) - float(first['sim_time'])
         result['sim_lag_s'] = float(last['lag_s'])
+        if last.get('wakeup_period_p99_ms'):
+            # The sim's own wake-up periods, since its schedule started (its
+            # diagnostics; 10 us bins, upper edges): the publish period at the
+            # source, without the delivery's and the probe's jitter.
+            result['wakeup_period_ms'] = {q: float(last[f'wakeup_period_{q}_ms'])
+                                          for q in ('p50', 'p99', 'max')}
     return result
 
 

@@ -179,6 +179,64 @@ def use_realtime_priority(priority: int) -> tuple[bool, str]:
     return True, f'SCHED_FIFO {priority}'
 
 
+class WakeupThread:
+    """Calls `callback()` in a thread of its own at absolute deadlines
+    `period_s` apart on the steady clock, skipping the deadlines that have
+    passed (as an rcl timer does), the way a real-time control loop is run
+    (ros2_control's controller manager sleeps to its deadlines in a thread of
+    its own too). An executor timer was measured here at a 1 kHz wake-up
+    period p99 of 4.5 ms and 30 % of the wake-ups missed; this loop at 2.2-2.5
+    ms (bench/README.md). The callback shares state with the executor's
+    callbacks: it runs holding `lock`, which they take too (and set_period's
+    caller, so that the next deadline is never computed across a change)."""
+    # Sleep in slices no longer than this, so that stop() and a shorter
+    # period take effect soon even when the period is long.
+    SLICE_NS = 50_000_000
+
+    def __init__(self, period_s: float, callback, lock, name: str):
+        import threading
+        self._period_ns = round(period_s * 1e9)
+        self._callback = callback
+        self._lock = lock
+        self._stopping = threading.Event()
+        self.next_call_ns = None
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        import time
+        self.next_call_ns = time.monotonic_ns() + self._period_ns
+        self._thread.start()
+
+    def set_period(self, period_s: float) -> None:
+        """The new period from now on: the next call one new period from now."""
+        import time
+        self._period_ns = round(period_s * 1e9)
+        self.next_call_ns = time.monotonic_ns() + self._period_ns
+
+    def stop(self) -> None:
+        """Stop and wait for a call under way to end (not from the callback)."""
+        self._stopping.set()
+        if self._thread.is_alive():
+            self._thread.join()
+
+    def _run(self) -> None:
+        import time
+        while not self._stopping.is_set():
+            deadline = self.next_call_ns
+            remaining = deadline - time.monotonic_ns()
+            if remaining > 0:
+                # Python 3.11 sleeps with clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME).
+                time.sleep(min(remaining, self.SLICE_NS) * 1e-9)
+                continue
+            with self._lock:
+                if self._stopping.is_set():
+                    return
+                self._callback()
+                if self.next_call_ns == deadline:  # else set_period() moved it
+                    late = time.monotonic_ns() - deadline
+                    self.next_call_ns = deadline + self._period_ns * (1 + late // self._period_ns)
+
+
 def make_executor(kind: str = 'events'):
     """'events': rclpy's EventsExecutor (measured at about a third of the
     SingleThreadedExecutor's CPU for a 1 kHz timer here); 'single': the

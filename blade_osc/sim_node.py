@@ -19,7 +19,9 @@ The same node as a lifecycle node: executable `sim_lifecycle` (README: Managed b
 """
 from __future__ import annotations
 
+import functools
 import math
+import threading
 import time
 
 import rclpy
@@ -39,7 +41,7 @@ from visualization_msgs.msg import MarkerArray
 from .cdr_template import CdrTemplate
 from .emulator import END_STOPS, Emulator, Faults, Limits
 from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometry
-from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
+from .node_runtime import (ConfigError, Entities, Managed, WakeupThread, declare_checked,
                            rig_parameter_specs, run_node, use_realtime_priority)
 from .pacing import Pacer
 from .params import ALL_FIELDS, RigParams
@@ -135,11 +137,22 @@ def fill_clock(msg: Clock, stamp: Time, values) -> None:
     msg.clock = stamp
 
 
+def locked(method):
+    """Run `method` holding the node's lock: the wake-up thread integrates
+    and publishes while the executor runs the commands, services, parameter
+    changes and diagnostics, all on the same rig."""
+    @functools.wraps(method)
+    def run(self, *args):
+        with self.lock:
+            return method(self, *args)
+    return run
+
+
 class SimRig(Entities):
     """The simulator's construction in the steps of a managed node: SimNode
     runs _configure() and _activate() in its constructor, SimLifecycleNode on
     the lifecycle transitions."""
-    timer = None
+    wakeups = None  # the WakeupThread of the real-time loop, while active
     diagnostics_timer = None
     markers_timer = None
     active = False
@@ -149,6 +162,8 @@ class SimRig(Entities):
         the rig and its publishers, subscriptions and services."""
         self._ready = False
         self._entities = []
+        if not hasattr(self, 'lock'):
+            self.lock = threading.RLock()
         self._declare_all()
         get = self._value
         rate = get('integration_rate')
@@ -210,10 +225,14 @@ class SimRig(Entities):
         self._published_step = None
         self._ready = True
 
+    @locked
     def _activate(self) -> None:
         """Start the clock (from the current sim time) and the publishing."""
         steady = rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME)
-        self.timer = self.create_timer(self._wakeup_period(), self._on_wakeup, clock=steady)
+        # Its first call waits for the lock, so for the pacer's start below.
+        self.wakeups = WakeupThread(self._wakeup_period(), self._on_wakeup, self.lock,
+                                    'blade_sim wake-ups')
+        self.wakeups.start()
         self.diagnostics_timer = self.create_timer(1.0 / self._value('diagnostics_rate'),
                                                    self._publish_diagnostics, clock=steady)
         if self.markers_pub is not None:
@@ -230,12 +249,22 @@ class SimRig(Entities):
 
     def _deactivate(self) -> None:
         """Stop the clock: sim time stays where it is until _activate()."""
-        for timer in (self.timer, self.diagnostics_timer, self.markers_timer):
+        self._stop_wakeups()  # not under the lock: its last call may be waiting for it
+        for timer in (self.diagnostics_timer, self.markers_timer):
             if timer is not None:
                 self.destroy_timer(timer)
-        self.timer = self.diagnostics_timer = self.markers_timer = None
+        self.diagnostics_timer = self.markers_timer = None
         self.active = False
         self.get_logger().info(f'rig inactive: sim time frozen at t = {self.emulator.t:.6f} s')
+
+    def _stop_wakeups(self) -> None:
+        if self.wakeups is not None:
+            self.wakeups.stop()
+            self.wakeups = None
+
+    def destroy_node(self):
+        self._stop_wakeups()  # nothing publishes on entities being destroyed
+        return super().destroy_node()
 
     def _refused_inactive(self, response):
         """The response of a service that would run the rig while inactive, else None."""
@@ -245,15 +274,14 @@ class SimRig(Entities):
         return response
 
     def _start_pacer(self) -> None:
-        """Run the schedule from the wake-up timer's next call on, from the
+        """Run the schedule from the wake-up thread's next call on, from the
         current step: wake-ups then land just after step boundaries, so their
         ordinary jitter never shows as an extra step due, and an overrun is a
         wake-up late by a whole period. (Anchored anywhere else, a wake-up a
         few us early finds one step less due and the next one an extra step:
         one period's worth at 1 kHz publishing, an overrun for nothing.)"""
-        now = time.monotonic_ns()
-        until_next = self.timer.time_until_next_call() if self.timer is not None else None
-        self.pacer.start(now + max(until_next or 0, 0), self.emulator.step_count)
+        self.pacer.start(self.wakeups.next_call_ns if self.wakeups is not None
+                         else time.monotonic_ns(), self.emulator.step_count)
 
     def _wakeup_period(self) -> float:
         """Wall-clock period of the loop: one publish period of sim time, but
@@ -299,6 +327,7 @@ class SimRig(Entities):
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
 
+    @locked
     def _apply_parameters(self, changes) -> None:
         if not self._ready:
             return
@@ -315,8 +344,8 @@ class SimRig(Entities):
                 setattr(self.emulator.limits, change.name, change.value)
             elif change.name == 'real_time_factor':
                 self.pacer.real_time_factor = change.value
-                if self.timer is not None:
-                    self.timer.timer_period_ns = int(1e9 * self._wakeup_period())
+                if self.wakeups is not None:
+                    self.wakeups.set_period(self._wakeup_period())
                 self._start_pacer()
             elif change.name == 'max_catch_up':
                 self._wakeup_period()  # recomputes the bound
@@ -331,9 +360,11 @@ class SimRig(Entities):
             self._publish_diagnostics()
 
     # -- commands -----------------------------------------------------------
+    @locked
     def _on_brake_torque(self, msg: Float64) -> None:
         self._log_refusal(self.emulator.command_brake_torque(float(msg.data)))
 
+    @locked
     def _on_omega_cmd(self, msg: Float64) -> None:
         self._log_refusal(self.emulator.command_omega(float(msg.data)))
 
@@ -349,10 +380,11 @@ class SimRig(Entities):
             throttle_duration_sec=1.0)
 
     # -- the real-time loop ---------------------------------------------------
-    def _on_wakeup(self) -> None:
+    def _on_wakeup(self) -> None:  # in the wake-up thread, holding the lock
         if self.paused or self.halt_reason:
             return
         started, steps_before = time.monotonic_ns(), self.emulator.step_count
+        self.pacer.record_wakeup(started)
         self._integrate_and_publish(started)
         self.pacer.work_done(started, time.monotonic_ns(), self.emulator.step_count - steps_before)
 
@@ -424,6 +456,7 @@ class SimRig(Entities):
         if self._level() != self._last_level:  # e.g. the bead reached an end stop
             self._publish_diagnostics()
 
+    @locked
     def _publish_markers(self) -> None:
         if self._last_published is None:
             return
@@ -438,6 +471,7 @@ class SimRig(Entities):
         self._publish_diagnostics()
 
     # -- services ---------------------------------------------------------------
+    @locked
     def _on_reset(self, request, response):
         if not self.active:
             return self._refused_inactive(response)
@@ -449,6 +483,7 @@ class SimRig(Entities):
         response.success, response.message = True, 'reset to t = 0 and the initial state'
         return response
 
+    @locked
     def _on_pause(self, request, response):
         if not self.active:
             return self._refused_inactive(response)
@@ -461,6 +496,7 @@ class SimRig(Entities):
         response.message = 'paused' if self.paused else 'running'
         return response
 
+    @locked
     def _on_step(self, request, response):
         if not self.active:
             return self._refused_inactive(response)
@@ -487,6 +523,7 @@ class SimRig(Entities):
             return DiagnosticStatus.WARN
         return DiagnosticStatus.OK
 
+    @locked
     def _publish_diagnostics(self) -> None:
         emulator = self.emulator
         status = DiagnosticStatus(name='blade_sim: simulator', hardware_id=HARDWARE_ID,
@@ -503,11 +540,19 @@ class SimRig(Entities):
         if self.faults.active() != 'none':
             status.message += f' (fault injection: {self.faults.active()})'
         now = time.monotonic_ns()
+
+        def periodicity(q):
+            period = self.pacer.period_percentile(q)
+            return '' if period is None else f'{period * 1e3:.2f}'
         values = {'sim_time': f'{emulator.t:.6f}', 'mode': emulator.mode,
                   'command': f'{emulator.command:g}',
                   'overruns': str(self.pacer.overruns),
                   'work_overruns': str(self.pacer.work_overruns),
                   'catch_up_throttled': str(self.pacer.throttled),
+                  # Since the schedule last started (activation, resume, reset, a new RTF).
+                  'wakeup_period_p50_ms': periodicity(50),
+                  'wakeup_period_p99_ms': periodicity(99),
+                  'wakeup_period_max_ms': f'{self.pacer.period_max_ns * 1e-6:.3f}',
                   'lag_s': f'{max(0.0, self.pacer.lag(now, emulator.step_count)):.6f}',
                   'real_time_factor': f'{self.pacer.real_time_factor:g}',
                   'scheduling': self.scheduling,

@@ -429,3 +429,25 @@ def test_work_overruns_count_wakeups_whose_work_outlasts_the_period():
     assert pacer.work_overruns == 1
     pacer.work_done(20 * MS, 30 * MS, 0)  # nothing was due
     assert pacer.work_overruns == 1
+
+
+def test_pacer_periodicity_statistics_in_10_us_bins():
+    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=1, max_catch_up=100)
+    pacer.start(0, 0)
+    assert pacer.period_percentile(99) is None
+    now = 0
+    periods = [1_000_000] * 97 + [1_004_999, 2_500_000, 7_000_000]  # ns
+    pacer.record_wakeup(now)  # the first wake-up has no period yet
+    for period in periods:
+        now += period
+        pacer.record_wakeup(now)
+    assert sum(pacer.period_counts.values()) == 100
+    # Upper bin edges: 1 ms lies in [1.00, 1.01) ms, 1.004999 ms too.
+    assert pacer.period_percentile(50) == pytest.approx(1.01e-3, abs=1e-12)
+    assert pacer.period_percentile(98) == pytest.approx(1.01e-3, abs=1e-12)
+    assert pacer.period_percentile(99) == pytest.approx(2.51e-3, abs=1e-12)
+    assert pacer.period_percentile(100) == pytest.approx(7.01e-3, abs=1e-12)
+    assert pacer.period_max_ns == 7_000_000
+    pacer.start(now + 10**9, 1000)  # a resume: the pause is no period
+    pacer.record_wakeup(now + 10**9)
+    assert pacer.period_percentile(99) is None and pacer.period_max_ns == 0

@@ -1,0 +1,79 @@
+"""WakeupThread, the sim's real-time loop: calls on a fixed grid of absolute
+deadlines, never before one, skipping the ones that passed, under the lock,
+and none after stop(). Properties of the schedule, not timings: how late a
+wake-up is belongs to the benchmark."""
+import threading
+import time
+
+from blade_osc.node_runtime import WakeupThread
+
+PERIOD_NS = 5_000_000
+
+
+def run_thread(calls: int, slow_call: int | None = None):
+    lock = threading.Lock()
+    seen, done = [], threading.Event()
+
+    def callback():
+        seen.append((thread.next_call_ns, time.monotonic_ns(), lock.locked()))
+        if len(seen) == slow_call:
+            time.sleep(2.5 * PERIOD_NS * 1e-9)  # a call that outlasts two periods
+        if len(seen) == calls:
+            done.set()
+    thread = WakeupThread(PERIOD_NS * 1e-9, callback, lock, 'test wake-ups')
+    thread.start()
+    first = thread.next_call_ns
+    assert done.wait(10.0)
+    thread.stop()
+    return first, seen
+
+
+def test_calls_fall_on_the_grid_never_early_and_under_the_lock():
+    first, seen = run_thread(20)
+    deadlines = [deadline for deadline, _, _ in seen]
+    assert deadlines[0] == first
+    assert all((d - first) % PERIOD_NS == 0 for d in deadlines)
+    assert all(b > a for a, b in zip(deadlines, deadlines[1:]))
+    assert all(called >= deadline for deadline, called, _ in seen)
+    assert all(held for _, _, held in seen)
+
+
+def test_deadlines_that_passed_during_a_long_call_are_skipped():
+    first, seen = run_thread(8, slow_call=3)
+    (slow_deadline, slow_start, _), (next_deadline, _, _) = seen[2], seen[3]
+    # The next call is on the grid, at the first deadline after the long call
+    # ended: the deadlines that passed are not called late, one by one.
+    assert (next_deadline - first) % PERIOD_NS == 0
+    assert next_deadline > slow_start + 2.5 * PERIOD_NS
+    assert next_deadline - slow_deadline >= 3 * PERIOD_NS
+
+
+def start_counting():
+    lock, calls = threading.Lock(), []
+    thread = WakeupThread(PERIOD_NS * 1e-9, lambda: calls.append(time.monotonic_ns()),
+                          lock, 'test wake-ups')
+    thread.start()
+    while len(calls) < 3:
+        time.sleep(0.001)
+    return thread, lock, calls
+
+
+def test_set_period_moves_the_next_deadline():
+    thread, lock, calls = start_counting()
+    with lock:
+        before = time.monotonic_ns()
+        thread.set_period(10.0)
+        assert thread.next_call_ns >= before + 10_000_000_000
+        count = len(calls)
+    time.sleep(0.2)  # 40 periods of the old rate, far before the new deadline
+    assert len(calls) == count
+    thread.stop()  # in a 10 s sleep: stop() ends it within one slice
+    assert not thread._thread.is_alive()
+
+
+def test_no_call_after_stop():
+    thread, lock, calls = start_counting()
+    thread.stop()
+    stopped = len(calls)
+    time.sleep(0.1)  # 20 periods
+    assert len(calls) == stopped and not thread._thread.is_alive()
