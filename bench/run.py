@@ -8,7 +8,9 @@
    and the same two publishes (the floor), and the same with the
    SingleThreadedExecutor.
 2. Faster than real time: the highest real_time_factor the simulator keeps
-   up with (publishing at 100 Hz of sim time) without overruns.
+   up with (publishing at 100 Hz of sim time) without overruns, with the
+   default scheduling and with realtime_priority (SCHED_FIFO; the timer
+   floor beside it then runs under the same priority).
 3. Batch: simulate() of 10 s at 1 kHz against scipy solve_ivp DOP853 and LSODA
    tuned to the same final error against the closed form.
 4. Closed form: the fast scipy.special path against mpmath.
@@ -38,6 +40,7 @@ sys.path.insert(0, str(HERE.parent))
 from blade_osc.dds import use_loopback_profile  # noqa: E402
 
 TICKS = os.sysconf('SC_CLK_TCK')
+RT_PRIORITY = 10  # the sim's realtime_priority in the second faster-than-real-time series
 
 
 def process_cpu_seconds(pid: int) -> float:
@@ -131,6 +134,7 @@ def run_loop(target: list[str], seconds: float, warmup: float = 2.0,
         # The span the counts cover (first to last 1 Hz diagnostics), s of sim time.
         result['diagnostics_sim_s'] = float(last['sim_time']) - float(first['sim_time'])
         result['sim_lag_s'] = float(last['lag_s'])
+        result['scheduling'] = last.get('scheduling')
         if last.get('wakeup_period_p99_ms'):
             # The sim's own wake-up periods, since its schedule started (its
             # diagnostics; 10 us bins, upper edges): the publish period at the
@@ -147,10 +151,12 @@ def sim_command(executor: str, *parameters: str) -> list[str]:
     return ['env', f'BLADE_OSC_EXECUTOR={executor}'] + command
 
 
-def timer_floor(seconds: float, period: float) -> dict:
-    """The machine's timer floor (bench/timer_floor.py) at `period`, for `seconds`."""
+def timer_floor(seconds: float, period: float, priority: int = 0) -> dict:
+    """The machine's timer floor (bench/timer_floor.py) at `period`, for
+    `seconds`, under SCHED_FIFO `priority` (0: the default scheduling)."""
     output = subprocess.run([sys.executable, str(HERE / 'timer_floor.py'), str(seconds),
-                             str(period)], capture_output=True, text=True, check=True).stdout
+                             str(period)] + ([str(priority)] if priority else []),
+                            capture_output=True, text=True, check=True).stdout
     return json.loads(output)
 
 
@@ -180,24 +186,27 @@ def bench_real_time(short: bool, repeats: int) -> dict:
     return results
 
 
-def bench_max_rtf(short: bool) -> dict:
+def bench_max_rtf(short: bool, priority: int = 0) -> dict:
     """Each real_time_factor for `seconds`, with the timer floor at the sim's
     wake-up period for as long right after it, up to the first that loses
     pace. Each result is the highest factor for which it and every lower one
     held: `keeps_pace`, sim time kept up (no catch-up throttling);
     `sustained`, that, no wake-up whose own work outlasted its period, and
     no more late wake-ups than the floor misses slots (plus 0.1 % of
-    wake-ups, for counting noise); `strict`, that with no overrun at all."""
+    wake-ups, for counting noise); `strict`, that with no overrun at all.
+    With `priority`, the sim runs with realtime_priority and the floor under
+    the same SCHED_FIFO priority."""
     seconds = 3.0 if short else 10.0
     best = {'keeps_pace': 0.0, 'sustained': 0.0, 'strict': 0.0}
     holding = dict.fromkeys(best, True)
     trials = []
     for factor in (5, 10, 20, 50, 100, 200):
         run = run_loop(sim_command('events', 'publish_rate:=100', 'publish_clock:=true',
-                                   f'real_time_factor:={float(factor)}'),
+                                   f'real_time_factor:={float(factor)}',
+                                   f'realtime_priority:={priority}'),
                        seconds, warmup=2.0, commands=False)
         period = max(1.0 / (100 * factor), 1e-3)  # the sim's wake-up period (sim_node)
-        floor = timer_floor(seconds, period)
+        floor = timer_floor(seconds, period, priority)
         # Over the span of the diagnostics the counts come from.
         wakeups = run.get('diagnostics_sim_s', seconds * factor) / factor / period
         overruns, throttled = run.get('overruns'), run.get('catch_up_throttled')
@@ -215,7 +224,8 @@ def bench_max_rtf(short: bool) -> dict:
                        'work_overruns': work_overruns,
                        'wakeups': wakeups, 'floor_missed_slots': floor['missed_slots'],
                        'floor_wakeups': floor['wakeups'], 'cpu_percent': run['cpu_percent'],
-                       'sim_lag_s': run.get('sim_lag_s'), 'messages': run['messages']})
+                       'sim_lag_s': run.get('sim_lag_s'), 'messages': run['messages'],
+                       'scheduling': run.get('scheduling')})
         print(f'  RTF {factor}: overruns {overruns} of {wakeups:.0f} wake-ups (timer floor: '
               f'{floor["missed_slots"]} of {floor["wakeups"]}), work overruns {work_overruns}, '
               f'throttled {throttled}, cpu {run["cpu_percent"]:.0f} %', flush=True)
@@ -296,6 +306,9 @@ def main(argv=None) -> int:
     loop = bench_real_time(args.short, repeats)
     print('2. faster than real time', flush=True)
     rtf = bench_max_rtf(args.short)
+    print(f'   the same with realtime_priority {RT_PRIORITY} (SCHED_FIFO, the floor too)',
+          flush=True)
+    rtf_fifo = bench_max_rtf(args.short, RT_PRIORITY)
     print('3. batch integration', flush=True)
     batch = bench_batch(args.short)
     print('4. closed form', flush=True)
@@ -312,6 +325,9 @@ def main(argv=None) -> int:
     floor_cpu = loop['bare_events']['cpu_percent']['median']
     cdr_floor_cpu = loop['bare_events_cdr']['cpu_percent']['median']
     period_p99 = statistics.median(r['period_ms']['p99'] for r in sim_runs)
+    wakeup_p99 = statistics.median(r.get('wakeup_period_ms', {}).get('p99', float('nan'))
+                                   for r in sim_runs)
+    fifo = rtf_fifo['trials'][0].get('scheduling') == f'SCHED_FIFO {RT_PRIORITY}'
     timer_p99 = loop['timer_floor']['period_p99_ms']['median']
     latency_p99 = statistics.median(r.get('command_latency_ms', {}).get('p99', float('nan'))
                                     for r in sim_runs)
@@ -324,6 +340,8 @@ def main(argv=None) -> int:
          'met': sim_cpu / cdr_floor_cpu <= 1.3},
         {'name': 'publish period p99', 'measured': period_p99, 'target': '<= 1.3',
          'unit': 'ms', 'met': period_p99 <= 1.3},
+        {'name': 'publish period p99 at the sim (its wake-ups)', 'measured': wakeup_p99,
+         'target': '<= 1.3', 'unit': 'ms', 'met': wakeup_p99 <= 1.3},
         {'name': 'publish period p99 / timer floor p99', 'measured': period_p99 / timer_p99,
          'target': '<= 1.3', 'unit': 'ratio', 'met': period_p99 / timer_p99 <= 1.3},
         {'name': 'sim-time drift at the end', 'measured': abs(sim.get('drift_ms', float('nan'))),
@@ -334,6 +352,12 @@ def main(argv=None) -> int:
          'target': '>= 50', 'unit': 'x', 'met': rtf['sustained'] >= 50},
         {'name': 'sustained RTF (no overrun at all)', 'measured': float(rtf['strict']),
          'target': '>= 50', 'unit': 'x', 'met': rtf['strict'] >= 50},
+        {'name': f'sustained RTF, realtime_priority {RT_PRIORITY}',
+         'measured': float(rtf_fifo['sustained']) if fifo else 'no FIFO', 'target': '>= 50',
+         'unit': 'x', 'met': fifo and rtf_fifo['sustained'] >= 50},
+        {'name': f'sustained RTF, no overrun, realtime_priority {RT_PRIORITY}',
+         'measured': float(rtf_fifo['strict']) if fifo else 'no FIFO', 'target': '>= 50',
+         'unit': 'x', 'met': fifo and rtf_fifo['strict'] >= 50},
         {'name': 'RTF that keeps pace (no catch-up throttling)',
          'measured': float(rtf['keeps_pace']), 'target': '>= 50', 'unit': 'x',
          'met': rtf['keeps_pace'] >= 50},
@@ -346,7 +370,8 @@ def main(argv=None) -> int:
                      'target': '>= 100', 'unit': 'ratio',
                      'met': closed['speedup'] >= 100 and closed.get('max_rel_error', 1) <= 1e-10})
     results = {'short': args.short, 'machine': {'cpus': os.cpu_count()},
-               'targets': rows, 'real_time_loop': loop, 'max_rtf': rtf, 'batch': batch,
+               'targets': rows, 'real_time_loop': loop, 'max_rtf': rtf,
+               'max_rtf_realtime_priority': rtf_fifo, 'batch': batch,
                'closed_form': closed}
     Path(args.out).write_text(json.dumps(results, indent=1, default=float))
     print()
