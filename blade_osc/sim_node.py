@@ -456,11 +456,13 @@ class SimRig(Entities):
         if self._level() != self._last_level:  # e.g. the bead reached an end stop
             self._publish_diagnostics()
 
-    @locked
     def _publish_markers(self) -> None:
-        if self._last_published is None:
+        # Not under the lock, which would hold off the wake-ups: the tuple
+        # and the parameters are replaced whole, never changed in place.
+        last = self._last_published
+        if last is None:
             return
-        sec, nanosec, theta, x, z, r_y, r_z = self._last_published
+        sec, nanosec, theta, x, z, r_y, r_z = last
         geometry = rig_geometry(self.emulator.params, theta, x, z, r_y, r_z,
                                 self._value('marker_force_scale'))
         self.markers_pub.publish(self.markers_cdr.pack(sec, nanosec, geometry_values(geometry)))
@@ -523,8 +525,18 @@ class SimRig(Entities):
             return DiagnosticStatus.WARN
         return DiagnosticStatus.OK
 
-    @locked
     def _publish_diagnostics(self) -> None:
+        # The message is built and published outside the lock (unless the
+        # caller holds it), so that the wake-ups wait only for the snapshot.
+        status, values, stamp = self._diagnostics_snapshot()
+        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = stamp
+        self.diagnostics_pub.publish(array)
+
+    @locked
+    def _diagnostics_snapshot(self):
+        """(status without its values, the values, stamp) of the rig now."""
         emulator = self.emulator
         status = DiagnosticStatus(name='blade_sim: simulator', hardware_id=HARDWARE_ID,
                                   level=self._level())
@@ -565,11 +577,8 @@ class SimRig(Entities):
                        'fault_seed': str(self.faults.seed),
                        'publications_dropped': str(self.faults.dropped_publications),
                        'publications_frozen': str(self.faults.frozen_publications)})
-        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = stamp_of(emulator.step_count, self.integration_rate)
-        self.diagnostics_pub.publish(array)
         self._last_level = status.level
+        return status, values, stamp_of(emulator.step_count, self.integration_rate)
 
 
 class SimNode(SimRig, Node):
