@@ -243,16 +243,7 @@ def bench_batch(short: bool) -> dict:
     check = np.linspace(0.0, 10.0, 101)
     x_ref, _ = closed_form(params, check)
     repeats = 5 if short else 20
-
-    def timed(function):
-        times = []
-        for _ in range(repeats):
-            begin = time.perf_counter()
-            value = function()
-            times.append(time.perf_counter() - begin)
-        return value, times
-
-    trajectory, sim_times = timed(lambda: simulate(params, 10.0, 1e-3))
+    trajectory = simulate(params, 10.0, 1e-3)
     # Every 100th step is a check time.
     sim_error = float(np.max(np.abs(trajectory.x[::100] - x_ref)))
 
@@ -262,25 +253,39 @@ def bench_batch(short: bool) -> dict:
         return [omega, y[2], -params.damping_rate * y[2] - (params.k2 - omega * omega) * y[1],
                 y[4], -params.k1 * y[3] - params.gravity]
 
+    def solve(method, rtol):
+        return solve_ivp(rhs, (0.0, 10.0), [0.0, params.x0, params.v0, 0.0, 0.0],
+                         method=method, rtol=rtol, atol=rtol * 1e-3,
+                         t_eval=np.linspace(0.0, 10.0, 10001))
+
     peers = {}
     for method in ('DOP853', 'LSODA'):
         # The loosest rtol whose error is still at or below simulate()'s (the
         # tightest tried if none reaches it: then "equal error" is not met).
         chosen = None
         for rtol in (1e-9, 3e-10, 1e-10, 3e-11, 1e-11, 3e-12, 1e-12, 3e-13, 1e-13):
-            solution = solve_ivp(rhs, (0.0, 10.0), [0.0, params.x0, params.v0, 0.0, 0.0],
-                                 method=method, rtol=rtol, atol=rtol * 1e-3,
-                                 t_eval=np.linspace(0.0, 10.0, 10001))
+            solution = solve(method, rtol)
             chosen = (rtol, float(np.max(np.abs(solution.y[1][::100] - x_ref))))
             if chosen[1] <= sim_error:
                 break
-        rtol = chosen[0]
-        _, times = timed(lambda: solve_ivp(rhs, (0.0, 10.0), [0.0, params.x0, params.v0, 0.0, 0.0],
-                                           method=method, rtol=rtol, atol=rtol * 1e-3,
-                                           t_eval=np.linspace(0.0, 10.0, 10001)))
-        peers[method] = {'rtol': rtol, 'error': chosen[1], 'seconds': spread(times),
-                         'equal_error': chosen[1] <= sim_error}
-    return {'simulate': {'error': sim_error, 'seconds': spread(sim_times)}, **peers}
+        peers[method] = {'rtol': chosen[0], 'error': chosen[1], 'equal_error': chosen[1] <= sim_error}
+
+    # Timed in turns, so that a slow spell of this VM (its speed drifts by tens
+    # of % over minutes) falls on every contender alike. Each turn times a
+    # contender's second call in a row: the steady cost of a run in a sweep,
+    # not the cache and allocator misses left by the contender before it.
+    runs = {'simulate': lambda: simulate(params, 10.0, 1e-3),
+            **{method: (lambda m=method: solve(m, peers[m]['rtol'])) for method in peers}}
+    times = {name: [] for name in runs}
+    for _ in range(repeats):
+        for name, function in runs.items():
+            function()
+            begin = time.perf_counter()
+            function()
+            times[name].append(time.perf_counter() - begin)
+    for method in peers:
+        peers[method]['seconds'] = spread(times[method])
+    return {'simulate': {'error': sim_error, 'seconds': spread(times['simulate'])}, **peers}
 
 
 def table(rows) -> str:

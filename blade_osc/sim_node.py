@@ -23,6 +23,7 @@ import functools
 import math
 import threading
 import time
+import traceback
 
 import rclpy
 from builtin_interfaces.msg import Time
@@ -385,7 +386,14 @@ class SimRig(Entities):
             return
         started, steps_before = time.monotonic_ns(), self.emulator.step_count
         self.pacer.record_wakeup(started)
-        self._integrate_and_publish(started)
+        try:
+            self._integrate_and_publish(started)
+        except Exception as error:
+            # A bug: halt loudly, as for a diverged state (ERROR diagnostics,
+            # the monitor's interlock), rather than end the thread unseen.
+            self.get_logger().error(traceback.format_exc())
+            self._halt(f'internal error in a wake-up: {error!r}')
+            return
         self.pacer.work_done(started, time.monotonic_ns(), self.emulator.step_count - steps_before)
 
     def _integrate_and_publish(self, now: int) -> None:

@@ -3,11 +3,12 @@
 It is the real-time loop's RK4, with every step taken at once. For a linear
 ODE one RK4 step is an affine map y_{n+1} = P_n y_n + g_n whose P_n and g_n
 depend only on omega at the step's start, middle and end, so all maps are
-computed in one vectorised pass of the same stage functions the integrator
-steps with (integrator.rk4_bead, rk4_hub). Chaining the maps is a
-lower-triangular banded linear system, which LAPACK's triangular banded solver
-(dtbtrs, plain forward substitution) runs in compiled code. The result equals
-stepping RigIntegrator to rounding (test_simulate_equals_stepping).
+computed in one vectorised pass: the bead's from rk4_bead's stages expanded
+(bead_maps), the hub's from rk4_hub itself (one constant map). Chaining the
+bead's maps is a lower-triangular banded linear system, which LAPACK's
+triangular banded solver (dtbtrs, plain forward substitution) runs in
+compiled code; the hub's constant map is chained by doubling. The result
+equals stepping RigIntegrator to rounding (test_simulate_equals_stepping).
 
 The run stops where the paper stops it: the first time |x| reaches the end of
 the rod, located inside that step by re-integrating it with a shorter RK4
@@ -28,7 +29,7 @@ from scipy.linalg import lapack
 from scipy.optimize import brentq
 
 from .dynamics import Coefficients, reactions
-from .integrator import RigIntegrator, rk4_angle, rk4_bead, rk4_hub
+from .integrator import RigIntegrator, rk4_angle, rk4_hub
 from .omega_law import OmegaRamp, brake_law
 from .params import RigParams
 
@@ -56,23 +57,76 @@ class Trajectory:
                 'max_abs_R_z': float(np.max(np.abs(self.R_z)))}
 
 
-def chain_affine_steps(step, start, n_steps: int, forced: bool = True):
-    """Iterate the affine two-state map `step(p, q) -> (p', q')` (vectorised
-    over steps) n_steps times from `start`; returns both components at every
-    step, start included. forced=False: step(0, 0) is zero, skip computing it."""
-    def columns(p, q):
-        p_new, q_new = step(p, q)
-        return (np.broadcast_to(p_new, (n_steps,)), np.broadcast_to(q_new, (n_steps,)))
-    g = columns(0.0, 0.0) if forced else (0.0, 0.0)
-    p_of_p, q_of_p = (a - b for a, b in zip(columns(1.0, 0.0), g))
-    p_of_q, q_of_q = (a - b for a, b in zip(columns(0.0, 1.0), g))
+def bead_maps(omega_grid, omega_mid, h, c: Coefficients):
+    """rk4_bead's steps as affine maps (x, v) -> P (x, v) + g, each entry an
+    array over the steps, given omega at the step boundaries (one more than
+    steps) and midpoints: the stages expanded (derived with sympy), so the
+    maps cost half the array operations of evaluating rk4_bead once per
+    column (test_bead_maps_equal_rk4_bead checks it against rk4_bead).
+    Returns (p_xx, p_vx, p_xv, p_vv), (g_x, g_v)."""
+    d, f = c.damping_rate, c.axial_accel
+    stiffness = c.k2_rate - omega_grid * omega_grid  # a step's end is the next one's start
+    s1, s2, s3 = stiffness[:-1], c.k2_rate - omega_mid * omega_mid, stiffness[1:]
+    dh, hh = d * h, h * h
+    s12, s23 = s1 * s2, s2 * s3
+    p_xx = (1.0 + (2 * dh - dh * dh - 4) * hh / 24 * s1 + (2 * dh - 8) * hh / 24 * s2
+            + hh * hh / 24 * s12)
+    p_xv = h / 24 * (24 - 12 * dh + 4 * dh * dh - dh ** 3) + (2 * dh - 4) * h * hh / 24 * s2
+    p_vx = -h / 24 * ((4 - 4 * dh + 2 * dh * dh - dh ** 3) * s1 + (16 - 8 * dh + 2 * dh * dh) * s2
+                      + 4 * s3 + (dh - 2) * hh * s12 + dh * hh * (s1 * s3) - 2 * hh * s23)
+    p_vv = ((24 - 24 * dh + 12 * dh * dh - 4 * dh ** 3 + dh ** 4) / 24
+            + (6 * dh - 2 * dh * dh - 8) * hh / 24 * s2 + (2 * dh - dh * dh - 4) * hh / 24 * s3
+            + hh * hh / 24 * s23)
+    if f == 0.0:
+        return (p_xx, p_vx, p_xv, p_vv), (0.0, 0.0)
+    g_x = -f * hh / 24 * (4 * dh - dh * dh - 12 + hh * s2)
+    g_v = f * h / 24 * (24 - 12 * dh + 4 * dh * dh - dh ** 3 + (dh - 2) * hh * (s2 + s3))
+    return (p_xx, p_vx, p_xv, p_vv), (g_x, g_v)
+
+
+def affine_map_of(step):
+    """The constant affine two-state map `step(p, q) -> (p', q')` as
+    ((p_of_p, q_of_p, p_of_q, q_of_q), (g_p, g_q))."""
+    g = step(0.0, 0.0)
+    p_of_p, q_of_p = (a - b for a, b in zip(step(1.0, 0.0), g))
+    p_of_q, q_of_q = (a - b for a, b in zip(step(0.0, 1.0), g))
+    return (p_of_p, q_of_p, p_of_q, q_of_q), g
+
+
+def chain_constant_affine(matrix, g, start, n_steps: int):
+    """Iterate one constant affine map (affine_map_of) n_steps times from
+    `start` by doubling: with y_0..y_{m-1} known and the map of m steps
+    (A, b), y_m..y_{2m-1} = A y_0..y_{m-1} + b, and (A, b) becomes the map
+    of 2m steps. log2(n) array passes instead of a banded solve; it agrees
+    with stepping to rounding (test_simulate_equals_stepping)."""
+    p_of_p, q_of_p, p_of_q, q_of_q = matrix
+    a = np.array([[p_of_p, p_of_q], [q_of_p, q_of_q]], dtype=float)
+    b = np.array(g, dtype=float)
+    y = np.empty((2, n_steps + 1))
+    y[:, 0] = start
+    known = 1
+    while known < n_steps + 1:
+        count = min(known, n_steps + 1 - known)
+        y[:, known:known + count] = a @ y[:, :count] + b[:, None]
+        a, b = a @ a, a @ b + b
+        known += count
+    return y[0], y[1]
+
+
+def chain_affine_steps(matrix, g, start, n_steps: int):
+    """Iterate the affine two-state maps (p, q) -> P_n (p, q) + g_n, n = 0 ..
+    n_steps - 1, from `start`: matrix = (p_of_p, q_of_p, p_of_q, q_of_q) and
+    g = (g_p, g_q), arrays over the steps or scalars. Returns both components
+    at every step, start included."""
+    p_of_p, q_of_p, p_of_q, q_of_q = matrix
     # Unknowns interleaved as p0, q0, p1, q1, ...; row 2n+2 reads
     # p_{n+1} - p_of_p p_n - p_of_q q_n = g_p and row 2n+3
     # q_{n+1} - q_of_p p_n - q_of_q q_n = g_q. In LAPACK's lower band storage
     # band[d, j] holds the matrix entry (j + d, j); Fortran order saves a copy.
     size = 2 * (n_steps + 1)
+    # The diagonal is all ones: diag='U' tells LAPACK so, which then never
+    # reads band[0] and skips its check for zero pivots (half the solve time).
     band = np.zeros((4, size), order='F')
-    band[0] = 1.0
     band[1, 1:-1:2] = -p_of_q
     band[2, 0:-2:2] = -p_of_p
     band[2, 1:-1:2] = -q_of_q
@@ -81,7 +135,7 @@ def chain_affine_steps(step, start, n_steps: int, forced: bool = True):
     rhs[0:2, 0] = start
     rhs[2::2, 0] = g[0]
     rhs[3::2, 0] = g[1]
-    solution, info = lapack.dtbtrs(band, rhs, uplo='L')
+    solution, info = lapack.dtbtrs(band, rhs, uplo='L', diag='U')
     if info != 0:
         raise FloatingPointError(f'dtbtrs failed with info = {info}')
     return solution[0::2, 0], solution[1::2, 0]
@@ -101,16 +155,15 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
         return simulate_stepping(params, n_steps, dt, omega_law)
     law = omega_law if omega_law is not None else brake_law(params)
     t = dt * np.arange(n_steps + 1, dtype=float)
-    w1 = law.omega_array(t[:-1])
-    w2 = law.omega_array(t[:-1] + 0.5 * dt)
-    w3 = law.omega_array(t[1:])
+    omega_grid = law.omega_array(t)
+    w1, w2, w3 = omega_grid[:-1], law.omega_array(t[:-1] + 0.5 * dt), omega_grid[1:]
     c = Coefficients.of(params)
     with np.errstate(over='ignore', invalid='ignore'):
-        x, xdot = chain_affine_steps(lambda p, q: rk4_bead(p, q, w1, w2, w3, dt, c),
-                                     (params.x0, params.v0), n_steps,
-                                     forced=c.axial_accel != 0.0)
-        z, zdot = chain_affine_steps(lambda p, q: rk4_hub(p, q, dt, c),
-                                     (params.z0, params.zdot0), n_steps)
+        x, xdot = chain_affine_steps(*bead_maps(omega_grid, w2, dt, c), (params.x0, params.v0),
+                                     n_steps)
+        # The hub's map does not depend on omega: one constant map.
+        z, zdot = chain_constant_affine(*affine_map_of(lambda p, q: rk4_hub(p, q, dt, c)),
+                                        (params.z0, params.zdot0), n_steps)
     theta = np.concatenate(([0.0], np.cumsum(rk4_angle(0.0, w1, w2, w3, dt))))
 
     outside = np.flatnonzero(~(np.abs(x) < params.half_length))  # NaN counts as outside
@@ -134,7 +187,8 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
     if not (np.all(np.isfinite(z[:count])) and np.all(np.isfinite(xdot[:count]))):
         raise FloatingPointError('state diverged')
     t, x, xdot, z, zdot, theta = (a[:count].copy() for a in (t, x, xdot, z, zdot, theta))
-    omega, omega_dot = law.omega_array(t), law.omega_dot_array(t)
+    omega = omega_grid if t_exit is None else law.omega_array(t)
+    omega_dot = law.omega_dot_array(t)
     R_y, R_z = reactions(c, omega, omega_dot, x, xdot, z)
     return Trajectory(t, x, xdot, z, zdot, theta, omega, omega_dot,
                       np.asarray(R_y), np.asarray(R_z), t_exit)

@@ -469,3 +469,27 @@ def test_bead_position_in_the_fixed_frame():
     assert math.atan2(Y, X) == pytest.approx(math.remainder(
         trajectory.theta[k] + (math.pi if trajectory.x[k] < 0 else 0.0), 2 * math.pi), abs=1e-12)
     assert Z == pytest.approx(p.shaft_height + trajectory.z[k], abs=1e-15)
+
+
+@pytest.mark.parametrize('name', ['transient_i', 'transient_ii', 'transient_iii', 'transient_iv',
+                                  'transient_v', 'forced'])
+def test_bead_maps_equal_rk4_bead(name):
+    """simulate()'s expanded bead map is rk4_bead's step: its columns and
+    offset, against rk4_bead on (1, 0), (0, 1) and (0, 0), to rounding."""
+    from blade_osc.dynamics import Coefficients
+    from blade_osc.integrator import rk4_bead
+    from blade_osc.simulate import bead_maps
+    p = load_scenario(name).params
+    c, h = Coefficients.of(p), 1e-3
+    rng = np.random.default_rng(5)
+    grid = np.cumsum(rng.uniform(-0.2, 0.2, 501)) + rng.uniform(-20.0, 20.0)
+    w1, w2, w3 = grid[:-1], grid[:-1] + rng.uniform(-0.1, 0.1, 500), grid[1:]
+    (p_xx, p_vx, p_xv, p_vv), (g_x, g_v) = bead_maps(grid, w2, h, c)
+    g_ref = rk4_bead(0.0, 0.0, w1, w2, w3, h, c)
+    col_x = [a - b for a, b in zip(rk4_bead(1.0, 0.0, w1, w2, w3, h, c), g_ref)]
+    col_v = [a - b for a, b in zip(rk4_bead(0.0, 1.0, w1, w2, w3, h, c), g_ref)]
+    for ours, reference in ((p_xx, col_x[0]), (p_vx, col_x[1]), (p_xv, col_v[0]),
+                            (p_vv, col_v[1]), (g_x, g_ref[0]), (g_v, g_ref[1])):
+        reference = np.broadcast_to(reference, w1.shape)
+        scale = np.max(np.abs(reference)) + 1e-300
+        assert np.max(np.abs(ours - reference)) <= 1e-14 * scale

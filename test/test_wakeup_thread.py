@@ -77,3 +77,32 @@ def test_no_call_after_stop():
     stopped = len(calls)
     time.sleep(0.1)  # 20 periods
     assert len(calls) == stopped and not thread._thread.is_alive()
+
+
+def test_an_error_in_a_wakeup_halts_the_sim_and_destroy_node_ends_the_thread():
+    """In the sim: a bug in a wake-up halts the rig loudly (ERROR diagnostics,
+    as a diverged state does) instead of ending the thread unseen, and
+    destroy_node() stops the thread before the publishers go."""
+    import rclpy
+    from rclpy.context import Context
+
+    from blade_osc.sim_node import SimNode
+    context = Context()
+    rclpy.init(context=context, args=[])
+    try:
+        node = SimNode(context=context)
+
+        def broken(steps):
+            raise ZeroDivisionError('injected')
+        with node.lock:
+            node.emulator.advance = broken
+        deadline = time.monotonic() + 10.0
+        while node.halt_reason is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert node.halt_reason is not None and 'ZeroDivisionError' in node.halt_reason
+        thread = node.wakeups._thread
+        assert thread.is_alive()  # idle while halted; ~/reset would run it again
+        node.destroy_node()
+        assert not thread.is_alive()
+    finally:
+        rclpy.try_shutdown(context=context)
