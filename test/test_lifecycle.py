@@ -167,15 +167,18 @@ def test_sim_configure_fails_on_bad_parameters(tmp_path):
     processes = rp.Processes()
     probe = None
     try:
-        # Both at once: each start costs seconds of imports.
+        # Both at once: each start costs seconds of imports. Names of their own,
+        # so that a blade_sim of an earlier test, still known to discovery for
+        # a moment after it ended, cannot answer for them.
         rate = processes.start(LifecycleProcess(
-            'sim_node', ['--ros-args', '-p', 'publish_rate:=300'], tmp_path / 'rate.log'))
+            'sim_node', ['--ros-args', '-r', '__node:=blade_sim_rate', '-p', 'publish_rate:=300'],
+            tmp_path / 'rate.log'))
         x0 = processes.start(LifecycleProcess(
             'sim_node', ['--ros-args', '-r', '__node:=blade_sim_x0', '-p', 'x0:=1.5'],
             tmp_path / 'x0.log'))
         probe = rp.Probe('lifecycle_fail_probe')
         for process, node, reason in (
-                (rate, 'blade_sim', 'publish_rate = 300 Hz must divide integration_rate'),
+                (rate, 'blade_sim_rate', 'publish_rate = 300 Hz must divide integration_rate'),
                 (x0, 'blade_sim_x0', 'x0 = 1.5 m: must satisfy |x0| < half_length')):
             life = Lifecycle(probe, node)
             life.wait_for_services(process)
