@@ -184,11 +184,12 @@ class WakeupThread:
     `period_s` apart on the steady clock, skipping the deadlines that have
     passed (as an rcl timer does), the way a real-time control loop is run
     (ros2_control's controller manager sleeps to its deadlines in a thread of
-    its own too). An executor timer was measured here at a 1 kHz wake-up
-    period p99 of 4.5 ms and 30 % of the wake-ups missed; this loop at 2.2-2.5
-    ms (bench/README.md). The callback shares state with the executor's
-    callbacks: it runs holding `lock`, which they take too (and set_period's
-    caller, so that the next deadline is never computed across a change)."""
+    its own too), so that the 1 kHz loop does not queue behind the executor's
+    other callbacks (README, Performance: what it changed). The callback
+    shares state with the executor's callbacks: it runs holding `lock`, which
+    they take too (and set_period's caller, so that the next deadline is
+    never computed across a change). If the callback raises, the loop ends
+    and `error` holds the exception, for the owner's diagnostics to report."""
     # Sleep in slices no longer than this, so that stop() and a shorter
     # period take effect soon even when the period is long.
     SLICE_NS = 50_000_000
@@ -200,6 +201,7 @@ class WakeupThread:
         self._lock = lock
         self._stopping = threading.Event()
         self.next_call_ns = None
+        self.error = None
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> None:
@@ -231,7 +233,15 @@ class WakeupThread:
             with self._lock:
                 if self._stopping.is_set():
                     return
-                self._callback()
+                if self.next_call_ns != deadline:
+                    continue  # set_period() moved it while this waited for the lock
+                try:
+                    self._callback()
+                except Exception as error:
+                    import traceback
+                    traceback.print_exc()
+                    self.error = error
+                    return
                 if self.next_call_ns == deadline:  # else set_period() moved it
                     late = time.monotonic_ns() - deadline
                     self.next_call_ns = deadline + self._period_ns * (1 + late // self._period_ns)

@@ -465,8 +465,8 @@ class SimRig(Entities):
             self._publish_diagnostics()
 
     def _publish_markers(self) -> None:
-        # Not under the lock, which would hold off the wake-ups: the tuple
-        # and the parameters are replaced whole, never changed in place.
+        # Needs no lock: the tuple and the parameters are replaced whole,
+        # never changed in place.
         last = self._last_published
         if last is None:
             return
@@ -527,28 +527,23 @@ class SimRig(Entities):
 
     # -- diagnostics --------------------------------------------------------------
     def _level(self) -> bytes:
-        if self.halt_reason:
+        if self.halt_reason or self._wakeup_error():
             return DiagnosticStatus.ERROR
         if self.emulator.latched_at or self.emulator.timed_out or self.faults.active() != 'none':
             return DiagnosticStatus.WARN
         return DiagnosticStatus.OK
 
-    def _publish_diagnostics(self) -> None:
-        # The message is built and published outside the lock (unless the
-        # caller holds it), so that the wake-ups wait only for the snapshot.
-        status, values, stamp = self._diagnostics_snapshot()
-        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = stamp
-        self.diagnostics_pub.publish(array)
+    def _wakeup_error(self):
+        return self.wakeups.error if self.wakeups is not None else None
 
-    @locked
-    def _diagnostics_snapshot(self):
-        """(status without its values, the values, stamp) of the rig now."""
+    @locked  # whole: a snapshot published after a newer one would undo an ERROR
+    def _publish_diagnostics(self) -> None:
         emulator = self.emulator
         status = DiagnosticStatus(name='blade_sim: simulator', hardware_id=HARDWARE_ID,
                                   level=self._level())
-        if self.halt_reason:
+        if self._wakeup_error():
+            status.message = f'wake-up loop ended: {self._wakeup_error()!r}; restart the node'
+        elif self.halt_reason:
             status.message = f'halted: {self.halt_reason}'
         elif emulator.latched_at:
             status.message = f'bead on the end stop at x = {emulator.latched_at:+g} m'
@@ -585,8 +580,11 @@ class SimRig(Entities):
                        'fault_seed': str(self.faults.seed),
                        'publications_dropped': str(self.faults.dropped_publications),
                        'publications_frozen': str(self.faults.frozen_publications)})
+        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = stamp_of(emulator.step_count, self.integration_rate)
+        self.diagnostics_pub.publish(array)
         self._last_level = status.level
-        return status, values, stamp_of(emulator.step_count, self.integration_rate)
 
 
 class SimNode(SimRig, Node):

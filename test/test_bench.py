@@ -29,7 +29,8 @@ def test_real_time_loop_and_timer_floor_measurements_run():
     assert abs(sim['drift_ms']) < 1000.0 and sim['rss_mib']['peak'] > 0
     assert sim['command_latency_ms']['count'] >= 3  # commands every 0.2 s, each seen
     periods = sim['wakeup_period_ms']  # the sim's own, from its diagnostics
-    assert 0.5 < periods['p50'] <= periods['p99'] <= periods['max'] + 0.01
+    # p99 is a bin's upper edge (10 us, 2 decimals), max the exact value (3 decimals)
+    assert 0.5 < periods['p50'] <= periods['p99'] <= periods['max'] + 0.0105
     floor = run.timer_floor(0.5, 1e-3)
     assert 0 <= floor['missed_slots'] < floor['wakeups'] <= 500
     assert floor['period_ms']['p50'] > 0.5

@@ -428,8 +428,9 @@ def test_set_params_applies_from_next_step():
 
 @pytest.mark.parametrize('name', ['transient_i', 'transient_iv', 'forced'])
 def test_simulate_equals_stepping(name):
-    """simulate() chains the RK4 maps in one banded solve; it must be the same
-    numbers as stepping RigIntegrator, to rounding (1e-12 relative here)."""
+    """simulate() chains the bead's RK4 maps in one banded solve and the hub's
+    constant map by doubling; it must be the same numbers as stepping
+    RigIntegrator, to rounding (1e-12 relative here)."""
     from blade_osc.integrator import RigIntegrator
     p = load_scenario(name).params
     trajectory = simulate(p, 3.0, 1e-3)
@@ -493,3 +494,23 @@ def test_bead_maps_equal_rk4_bead(name):
         reference = np.broadcast_to(reference, w1.shape)
         scale = np.max(np.abs(reference)) + 1e-300
         assert np.max(np.abs(ours - reference)) <= 1e-14 * scale
+
+
+def test_simulate_hub_doubling_stays_close_to_stepping_at_a_fine_step():
+    """The doubling's rounding grows with the number of steps: at 0.1 ms over
+    10 s (1e5 steps) z and zdot stay within 1e-11 relative of stepping
+    (measured 1e-12 and 2e-12), far below the integrator's own error."""
+    from blade_osc.dynamics import Coefficients
+    from blade_osc.integrator import rk4_hub
+    p = load_scenario('transient_i').params
+    c, dt = Coefficients.of(p), 1e-4
+    trajectory = simulate(p, 10.0, dt)
+    n = len(trajectory.t)
+    z, w = p.z0, p.zdot0
+    zs, ws = [z], [w]
+    for _ in range(n - 1):
+        z, w = rk4_hub(z, w, dt, c)
+        zs.append(z)
+        ws.append(w)
+    for stepped, batch in ((np.array(zs), trajectory.z), (np.array(ws), trajectory.zdot)):
+        assert np.max(np.abs(stepped - batch)) <= 1e-11 * np.max(np.abs(stepped))

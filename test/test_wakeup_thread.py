@@ -79,6 +79,20 @@ def test_no_call_after_stop():
     assert len(calls) == stopped and not thread._thread.is_alive()
 
 
+def test_a_callback_that_raises_ends_the_loop_with_the_error_kept():
+    lock = threading.Lock()
+
+    def callback():
+        raise KeyError('injected')
+    thread = WakeupThread(PERIOD_NS * 1e-9, callback, lock, 'test wake-ups')
+    thread.start()
+    thread._thread.join(10.0)
+    assert not thread._thread.is_alive()
+    assert isinstance(thread.error, KeyError)
+    assert not lock.locked()  # released on the way out
+    thread.stop()  # harmless after the end
+
+
 def test_an_error_in_a_wakeup_halts_the_sim_and_destroy_node_ends_the_thread():
     """In the sim: a bug in a wake-up halts the rig loudly (ERROR diagnostics,
     as a diverged state does) instead of ending the thread unseen, and
