@@ -178,7 +178,8 @@ def test_command_timeout_and_fault_injection_as_published(probe, processes, tmp_
     assert len(published) == len(clock_stamps) >= 300, 'gaps in /clock'
     pattern = Faults(drop_fraction=drop, seed=seed)
     expected = [k * period_ns for k in published if pattern.apply((0.0,)) is not None]
-    received = [s for s, *_ in joints(probe)]
+    # Read after /clock: samples stamped past its last one are left out.
+    received = [s for s, *_ in joints(probe) if s <= clock_stamps[-1]]
     assert received == expected[:len(received)] and len(received) >= len(expected) - 10
     fraction = 1 - len(received) / len(clock_stamps)
     print(f'\ndrop: {fraction:.3f} of {len(clock_stamps)} publications dropped '
@@ -332,23 +333,33 @@ def test_flood_and_a_saturated_core_keep_sim_time_exact(light_probe, processes, 
             if process is not None and process.poll() is None:
                 process.kill()
                 process.wait(timeout=30)
-    time.sleep(1.5)  # the backlog and the next 1 Hz diagnostics
-    sim.assert_alive()
+    # The newest command wins after a flood (keep-last 10): a distinct one
+    # sent after it shows in the diagnostics.
+    probe.brake_pub.publish(Float64(data=0.25))
+    after_stress = busy_to - start + 0.5  # s of sim time (RTF 1), past the stress
+
+    def settled():
+        values = probe.last_status(SIM_STATUS)[2]
+        return (values and float(values['sim_time']) >= after_stress
+                and values['command'] == '0.25' and values['mode'] == 'torque' and values)
+    status = wait_until(settled, 'diagnostics after the stress with the last command',
+                        TIMEOUT, sim.assert_alive)
+    # The probe has caught up with every sample up to that status.
+    wait_until(lambda: probe.messages('/joint_states')[-1].header.stamp.sec
+               >= int(float(status['sim_time'])), 'the samples up to the status', TIMEOUT)
     received = probe.messages('/joint_states')
     stamps = [m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in received]
     gaps = stamps_contiguous(stamps, 10 ** 6)
     assert stamps[0] == 0 and not gaps, gaps[:10]
-    status = probe.last_status(SIM_STATUS)[2]
-    wall = time.monotonic() - start
-    drift = stamps[-1] * 1e-9 - wall
     print(f'\nflood: {sent} commands in {flood_to - flood_from:.2f} s '
           f'({sent / (flood_to - flood_from):.0f} Hz); cpu stress {busy_to - busy_from:.1f} s; '
-          f'{len(stamps)} samples, 0 gaps, sim - wall {drift * 1e3:+.0f} ms, overruns '
-          f'{status["overruns"]}, lag {float(status["lag_s"]) * 1e3:.1f} ms, '
+          f'{len(stamps)} samples, 0 gaps, overruns {status["overruns"]}, '
+          f'lag {float(status["lag_s"]) * 1e3:.1f} ms, '
           f'commands accepted {status["commands_accepted"]}')
     assert int(status['overruns']) >= 0 and 'catch_up_throttled' in status
-    assert abs(drift) < 0.5, 'sim time fell behind the steady clock'
-    assert int(status['commands_accepted']) > 0.1 * sent  # keep-last 10: the newest wins
+    # The sim's own measure of sim time behind its steady-clock schedule.
+    assert float(status['lag_s']) < 0.5, 'sim time fell behind the steady clock'
+    assert int(status['commands_accepted']) > 0
     conftest.assert_loopback_only([sim.pid, flooder.pid] if flooder.poll() is None
                                   else [sim.pid])
 

@@ -873,15 +873,16 @@ def test_reset_returns_to_t0_the_initial_state_and_the_brake_law(rig):
     marks = rig.probe.mark()
     response = rig.reset()
     assert 't = 0' in response.message
-    joints = rig.run_until(marks, 1.0)
+    joints = rig.run_until(marks, 1.0, streams=('clock',))
     first = joints[0]
     assert first.stamp == 0
     assert first.position == (0.0, 0.0, 0.0) and first.velocity == (3.0, 1.0, 0.0)
     t = np.array([j.t for j in joints])
     assert np.abs(np.array([j.omega for j in joints]) - (3.0 - 0.3 * t)).max() < 1e-12
     assert [j.stamp for j in joints] == [k * rig.period_ns for k in range(len(joints))]
-    assert [c[1] for c in rig.since_reset(marks, 'clock')][:len(joints)] == \
-        [j.stamp for j in joints]
+    clocks = [c[1] for c in rig.since_reset(marks, 'clock')]
+    both = min(len(clocks), len(joints))  # each reached 1 s; either may be further on
+    assert both > 100 and clocks[:both] == [j.stamp for j in joints[:both]]
     diag = rig.latest_diag(lambda d: d.values['mode'] == 'torque', marks['diag'], 'the reset')
     assert diag.values['command'] == '0.3'
     # k2 = 12 is live and stays: the run after the reset uses it.
@@ -1087,8 +1088,10 @@ def test_sim_time_tracks_the_steady_clock_and_catches_up_after_a_stall(rig_rt, p
     answered = time.monotonic()
     joints = rig.run_until(marks, 3.0)
     # Receipt time minus sim time: the sim's schedule plus the transport delay.
-    # The minimum over a window is the schedule (delays only add to it).
-    offsets = [(j.t, j.recv - j.t) for j in joints]
+    # The minimum over a window is the schedule (delays only add to it). The
+    # t = 0 sample is left out: ~/reset publishes it while paused, before the
+    # schedule starts at the resume.
+    offsets = [(j.t, j.recv - j.t) for j in joints if j.stamp > 0]
     early = min(o for t, o in offsets if t < 1.0)
     late = min(o for t, o in offsets if t > 2.0)
     assert abs(late - early) <= 2 * period, f'drift {late - early:+.4f} s over 2 s'
