@@ -5,6 +5,9 @@ spin on the chosen executor, and shut down cleanly on Ctrl-C or SIGTERM.
 from __future__ import annotations
 
 import sys
+import threading
+import time
+import traceback
 
 from .dds import use_loopback_profile
 
@@ -195,7 +198,6 @@ class WakeupThread:
     SLICE_NS = 50_000_000
 
     def __init__(self, period_s: float, callback, lock, name: str):
-        import threading
         self._period_ns = round(period_s * 1e9)
         self._callback = callback
         self._lock = lock
@@ -205,13 +207,11 @@ class WakeupThread:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> None:
-        import time
         self.next_call_ns = time.monotonic_ns() + self._period_ns
         self._thread.start()
 
     def set_period(self, period_s: float) -> None:
         """The new period from now on: the next call one new period from now."""
-        import time
         self._period_ns = round(period_s * 1e9)
         self.next_call_ns = time.monotonic_ns() + self._period_ns
 
@@ -222,7 +222,6 @@ class WakeupThread:
             self._thread.join()
 
     def _run(self) -> None:
-        import time
         while not self._stopping.is_set():
             deadline = self.next_call_ns
             remaining = deadline - time.monotonic_ns()
@@ -238,7 +237,6 @@ class WakeupThread:
                 try:
                     self._callback()
                 except Exception as error:
-                    import traceback
                     traceback.print_exc()
                     self.error = error
                     return

@@ -8,7 +8,9 @@ computed in one vectorised pass: the bead's from rk4_bead's stages expanded
 bead's maps is a lower-triangular banded linear system, which LAPACK's
 triangular banded solver (dtbtrs, plain forward substitution) runs in
 compiled code; the hub's constant map is chained by doubling. The result
-equals stepping RigIntegrator to rounding (test_simulate_equals_stepping).
+equals stepping RigIntegrator to rounding: 1e-12 relative at 1 ms, and the
+doubling's share 1e-11 over 1e5 steps (test_simulate_equals_stepping and
+test_simulate_hub_doubling_stays_close_to_stepping_at_a_fine_step).
 
 The run stops where the paper stops it: the first time |x| reaches the end of
 the rod, located inside that step by re-integrating it with a shorter RK4
@@ -97,8 +99,8 @@ def chain_constant_affine(matrix, g, start, n_steps: int):
     """Iterate one constant affine map (affine_map_of) n_steps times from
     `start` by doubling: with y_0..y_{m-1} known and the map of m steps
     (A, b), y_m..y_{2m-1} = A y_0..y_{m-1} + b, and (A, b) becomes the map
-    of 2m steps. log2(n) array passes instead of a banded solve; it agrees
-    with stepping to rounding (test_simulate_equals_stepping)."""
+    of 2m steps. log2(n) array passes instead of a banded solve; its rounding
+    grows with log2(n): within 1e-11 of stepping over 1e5 steps (test_integrator)."""
     p_of_p, q_of_p, p_of_q, q_of_q = matrix
     a = np.array([[p_of_p, p_of_q], [q_of_p, q_of_q]], dtype=float)
     b = np.array(g, dtype=float)
