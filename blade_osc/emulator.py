@@ -181,13 +181,43 @@ class Emulator:
     # -- integration ----------------------------------------------------
     def advance(self, steps: int) -> bool:
         """Integrate `steps` steps of dt; False (and `failure` set) once diverged."""
-        for _ in range(steps):
+        integrator = self.integrator
+        while steps > 0:
             if self.failure:
                 return False
-            self._step()
+            # The paper's model goes in runs (integrator.run), up to the step
+            # the command timeout fires at: free flight, or held at a stop in
+            # halt mode. A step that would reach a stop or diverge, a bead on
+            # a stop in bounce mode and the richer model take _step(), one
+            # step at a time.
+            done = 0
+            if integrator.richer is None:
+                chunk = min(steps, self._steps_to_timeout())
+                if not self.latched_at:
+                    done = integrator.run(chunk, x_limit=self.params.half_length)
+                elif self.limits.end_stop == 'halt':
+                    done = integrator.run(chunk, pinned_x=self.latched_at)
+            if done == 0:
+                self._step()
+                done = 1
+            steps -= done
             if self.command_timeout > 0.0 and not self.timed_out:
                 self._check_command_timeout()  # the brake applies from this step's end
         return not self.failure
+
+    def _steps_to_timeout(self) -> int | float:
+        """Steps until the one after which _check_command_timeout fires (inf: never)."""
+        if self.timed_out or self.command_timeout <= 0.0:
+            return math.inf
+        since = self.step_count - self.last_command_step
+        steps = max(1, math.ceil((self.command_timeout - 1e-12) / self.dt) - since - 1)
+        # The same comparison as _check_command_timeout, so rounding cannot
+        # move the step it fires at.
+        while (since + steps) * self.dt < self.command_timeout - 1e-12:
+            steps += 1
+        while steps > 1 and (since + steps - 1) * self.dt >= self.command_timeout - 1e-12:
+            steps -= 1
+        return steps
 
     def _step(self) -> None:
         integrator = self.integrator

@@ -17,6 +17,7 @@ With couple_shaft, omega is a sixth state element (see RicherModel).
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
@@ -24,6 +25,12 @@ from .dynamics import Coefficients, initial_state, reactions
 from .omega_law import OmegaRamp, brake_law, torque_law
 from .params import RigParams
 from .richer_model import RicherModel, shaft_torque
+
+# A damped bead decays to x = 0 and, after ~1400 s of the default transient,
+# into subnormal floats, where rounding parks it for good (x = -2e-322) and
+# each step costs 1.5x as much (measured). Subnormal x and xdot are flushed
+# to zero, as a DSP loop's flush-to-zero mode would: 1e-308 m is no state.
+SMALLEST_NORMAL = sys.float_info.min
 
 
 # The stages, written out per subsystem: x and z are decoupled and omega does
@@ -150,6 +157,10 @@ class RigIntegrator:
         w3, _ = at(t + h)
         theta, x, v, z, w = state
         x, v = rk4_bead(x, v, w1, w2, w3, h, c)
+        if -SMALLEST_NORMAL < x < SMALLEST_NORMAL:
+            x = 0.0
+        if -SMALLEST_NORMAL < v < SMALLEST_NORMAL:
+            v = 0.0
         z, w = rk4_hub(z, w, h, c)
         return rk4_angle(theta, w1, w2, w3, h), x, v, z, w
 
@@ -167,6 +178,62 @@ class RigIntegrator:
         if self.t >= self.t_bound:
             self.status = 'finished'
         return None
+
+    def run(self, steps: int, x_limit: float = math.inf, pinned_x: float | None = None) -> int:
+        """Up to `steps` steps of step(), stopping before the first step whose
+        |x| would reach x_limit or whose state would not be finite (left for
+        step() and its caller to handle); returns how many were committed.
+        With pinned_x, each step ends with x = pinned_x, xdot = 0 (a bead
+        held at an end stop) and x_limit does not apply.
+
+        The real-time loop's path: the same arithmetic as step() (the same
+        rk4_* calls on the same omegas, so bitwise the same states, see
+        test_run_equals_step), with the law, the coefficients and the state
+        in local variables. step()'s per-call lookups, omega_law.at() calls
+        and copies cost over half of each step (py-spy at RTF 50)."""
+        if self.status != 'running':
+            raise RuntimeError(f'run() on a {self.status} integrator')
+        if self.richer is not None:
+            raise RuntimeError('run() steps the paper model only: step() the richer one')
+        law, c, h = self.omega_law, self.coefficients, self.dt
+        ramp_start, omega_start, rate = law.t_start, law.omega_start, law.rate
+        t_stop, omega_stop = law.t_stop, law.omega_stop
+        half, t_start, t_bound = 0.5 * h, self.t_start, self.t_bound
+        theta, x, v, z, w = self.state
+        step_count, done = self.step_count, 0
+        isfinite, tiny = math.isfinite, SMALLEST_NORMAL
+        while done < steps:
+            t = t_start + step_count * h
+            # omega_law.at(t), at(t + h/2) and at(t + h), written out.
+            ends = t + h
+            mid = t + half
+            w1 = omega_stop if t >= t_stop else omega_start + rate * (t - ramp_start)
+            w2 = omega_stop if mid >= t_stop else omega_start + rate * (mid - ramp_start)
+            w3 = omega_stop if ends >= t_stop else omega_start + rate * (ends - ramp_start)
+            new_x, new_v = rk4_bead(x, v, w1, w2, w3, h, c)
+            if -tiny < new_x < tiny:  # flush subnormals, as advance() does
+                new_x = 0.0
+            if -tiny < new_v < tiny:
+                new_v = 0.0
+            new_z, new_w = rk4_hub(z, w, h, c)
+            new_theta = rk4_angle(theta, w1, w2, w3, h)
+            # One sum is non-finite if any term is (or, harmlessly, on an
+            # overflow near 1e308): step() then decides that step exactly.
+            if not isfinite(new_theta + new_x + new_v + new_z + new_w):
+                break
+            if pinned_x is not None:
+                new_x, new_v = pinned_x, 0.0
+            elif not abs(new_x) < x_limit:
+                break
+            theta, x, v, z, w = new_theta, new_x, new_v, new_z, new_w
+            step_count += 1
+            done += 1
+            if t_start + step_count * h >= t_bound:
+                self.status = 'finished'
+                break
+        self.state[:] = theta, x, v, z, w
+        self.step_count = step_count
+        return done
 
     def omega(self) -> tuple[float, float]:
         """(omega, omega_dot) now."""

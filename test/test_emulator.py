@@ -451,3 +451,50 @@ def test_pacer_periodicity_statistics_in_10_us_bins():
     pacer.start(now + 10**9, 1000)  # a resume: the pause is no period
     pacer.record_wakeup(now + 10**9)
     assert pacer.period_percentile(99) is None and pacer.period_max_ns == 0
+
+
+def _advance_step_by_step(em: Emulator, steps: int) -> bool:
+    """Emulator.advance as it was before it went in runs: one _step() and one
+    timeout check per step (the reference for the runs)."""
+    for _ in range(steps):
+        if em.failure:
+            return False
+        em._step()
+        if em.command_timeout > 0.0 and not em.timed_out:
+            em._check_command_timeout()
+    return not em.failure
+
+
+@pytest.mark.parametrize('name, end_stop, timeout', [
+    ('transient_iv', 'halt', 0.0),  # reaches +-L at 1.13 s, then held there
+    ('transient_iv', 'bounce', 0.0),
+    ('transient_iii', 'halt', 0.7),
+    ('transient_i', 'halt', 0.25),  # the timeout fires and is lifted again and again
+    ('forced', 'bounce', 0.0),
+])
+def test_advance_in_runs_equals_step_by_step(name, end_stop, timeout):
+    """advance() in runs of integrator.run() gives bitwise the states, end-stop
+    hits and timeouts of one _step() at a time, whatever the chunking, with
+    commands arriving between chunks."""
+    p = load_scenario(name).params
+    fast, reference = (Emulator(p, DT, Limits(end_stop=end_stop, restitution=0.5))
+                       for _ in range(2))
+    for em in (fast, reference):
+        em.set_command_timeout(timeout)
+    rng = random.Random(3)
+    while fast.step_count < 15_000:
+        chunk = rng.randint(1, 120)
+        assert fast.advance(chunk) == _advance_step_by_step(reference, chunk)
+        if rng.random() < 0.05:
+            torque = rng.uniform(-0.5, 0.5)
+            assert fast.command_brake_torque(torque) == reference.command_brake_torque(torque)
+        elif rng.random() < 0.02:
+            omega = rng.uniform(0.0, 4.0)
+            assert fast.command_omega(omega) == reference.command_omega(omega)
+        assert fast.state == reference.state
+        assert fast.step_count == reference.step_count
+        for field in ('end_stop_hits', 't_end_stop', 'latched_at', 'command_timeouts',
+                      'timed_out_at', 'mode', 'command', 'failure'):
+            assert getattr(fast, field) == getattr(reference, field), field
+    # Every case reaches what it is there for: a stop or a timeout.
+    assert fast.end_stop_hits > 0 or fast.command_timeouts > 0

@@ -514,3 +514,96 @@ def test_simulate_hub_doubling_stays_close_to_stepping_at_a_fine_step():
         ws.append(w)
     for stepped, batch in ((np.array(zs), trajectory.z), (np.array(ws), trajectory.zdot)):
         assert np.max(np.abs(stepped - batch)) <= 1e-11 * np.max(np.abs(stepped))
+
+
+# -- run(): the real-time loop's path -------------------------------------------
+
+def _run_laws():
+    # A brake that stops the shaft inside the run (omega_law.at's kink), a
+    # setpoint ramp that reaches its stop, a drive without a stop, a constant.
+    return {'brake stops': torque_law(0.05, 0.3, 1.0),
+            'setpoint': OmegaRamp(0.0, 3.0, -1.0, 2.9),
+            'drive': torque_law(3.0, -0.3, 1.0, 0.25),
+            'constant': OmegaRamp(0.0, 3.0, 0.0)}
+
+
+@pytest.mark.parametrize('law', list(_run_laws()))
+@pytest.mark.parametrize('name', ['transient_i', 'forced'])
+def test_run_equals_step(name, law):
+    """run() in chunks of random sizes gives bitwise the states of step(): the
+    same arithmetic, so the real-time loop is the integrator the accuracy
+    tests check."""
+    p = load_scenario(name).params
+    reference = RigIntegrator(p, 1e-3, omega_law=_run_laws()[law])
+    fast = RigIntegrator(p, 1e-3, omega_law=_run_laws()[law])
+    rng = np.random.default_rng(7)
+    while fast.step_count < 3000:
+        chunk = int(rng.integers(1, 60))
+        assert fast.run(chunk) == chunk
+        for _ in range(chunk):
+            assert reference.step() is None
+        assert fast.state == reference.state
+        assert fast.step_count == reference.step_count
+
+
+def test_run_stops_before_the_step_that_reaches_the_limit():
+    p = load_scenario('transient_iv').params  # the bead leaves the rod at t = 1.13 s
+    reference = RigIntegrator(p, 1e-3)
+    fast = RigIntegrator(p, 1e-3)
+    done = fast.run(10 ** 6, x_limit=p.half_length)
+    assert 0 < done < 10 ** 6 and fast.step_count == done
+    for _ in range(done):
+        reference.step()
+    assert fast.state == reference.state
+    assert abs(fast.state[1]) < p.half_length
+    reference.step()  # the step run() left: it reaches the limit
+    assert abs(reference.state[1]) >= p.half_length
+    assert fast.run(5, x_limit=p.half_length) == 0
+    assert fast.status == 'running'
+
+
+def test_run_pinned_holds_x_and_integrates_the_rest():
+    p = load_scenario('transient_i').params
+    reference = RigIntegrator(p, 1e-3)
+    fast = RigIntegrator(p, 1e-3)
+    for integ in (reference, fast):
+        integ.state[1], integ.state[2] = p.half_length, 0.0
+    assert fast.run(500, x_limit=0.5, pinned_x=p.half_length) == 500  # no limit when pinned
+    for _ in range(500):
+        reference.step()
+        reference.state[1], reference.state[2] = p.half_length, 0.0
+    assert fast.state == reference.state
+
+
+def test_run_leaves_a_diverging_step_uncommitted():
+    p = RigParams(omega0=1e4, k2=0.0, brake_torque=0.0, damping=0.0)
+    fast = RigIntegrator(p, 1e-3)
+    done = fast.run(10 ** 6)
+    assert 0 < done < 10 ** 6
+    assert fast.status == 'running' and all(map(math.isfinite, fast.state))
+    assert fast.step() and fast.status == 'failed'  # step() names the failure
+    with pytest.raises(RuntimeError):
+        fast.run(1)
+
+
+def test_run_finishes_at_t_bound_and_refuses_the_richer_model():
+    integ = RigIntegrator(RigParams(), 0.1, t_bound=1.0)
+    assert integ.run(50) == 10
+    assert integ.status == 'finished'
+    richer = RigIntegrator(RigParams(friction_kinetic=0.1, friction_static=0.2), 1e-3)
+    with pytest.raises(RuntimeError, match='paper model'):
+        richer.run(1)
+
+
+def test_subnormal_bead_state_is_flushed_to_zero():
+    """A decayed bead reaches x = 0 instead of parking on subnormal floats
+    (where each step costs 1.5x); a small normal value is left alone."""
+    p = load_scenario('transient_i').params
+    for path in (RigIntegrator.step, lambda integ: integ.run(1)):
+        integ = RigIntegrator(p, 1e-3)
+        integ.state[1], integ.state[2] = -2.08e-322, -3.95e-322  # where it parked
+        path(integ)
+        assert integ.state[1] == 0.0 and integ.state[2] == 0.0
+        integ.state[1], integ.state[2] = 1e-300, -1e-300
+        path(integ)
+        assert abs(integ.state[1]) >= 1e-301 and abs(integ.state[2]) >= 1e-301
