@@ -334,6 +334,10 @@ def main(argv=None) -> int:
                                    for r in sim_runs)
     fifo = rtf_fifo['trials'][0].get('scheduling') == f'SCHED_FIFO {RT_PRIORITY}'
     timer_p99 = loop['timer_floor']['period_p99_ms']['median']
+    # The bare floor publishing CDR bytes as the sim does: the same executor,
+    # the same delivery and the same probe, no physics.
+    floor_period_p99 = statistics.median(r['period_ms']['p99']
+                                         for r in loop['bare_events_cdr']['runs'])
     latency_p99 = statistics.median(r.get('command_latency_ms', {}).get('p99', float('nan'))
                                     for r in sim_runs)
     dop = batch['DOP853']['seconds']['median'] / batch['simulate']['seconds']['median']
@@ -349,6 +353,9 @@ def main(argv=None) -> int:
          'target': '<= 1.3', 'unit': 'ms', 'met': wakeup_p99 <= 1.3},
         {'name': 'publish period p99 / timer floor p99', 'measured': period_p99 / timer_p99,
          'target': '<= 1.3', 'unit': 'ratio', 'met': period_p99 / timer_p99 <= 1.3},
+        {'name': 'publish period p99 / bare CDR floor p99 (both at the subscriber)',
+         'measured': period_p99 / floor_period_p99, 'target': '<= 1.3', 'unit': 'ratio',
+         'met': period_p99 / floor_period_p99 <= 1.3},
         {'name': 'sim-time drift at the end', 'measured': abs(sim.get('drift_ms', float('nan'))),
          'target': '<= 1.0', 'unit': 'ms', 'met': abs(sim.get('drift_ms', 1e9)) <= 1.0},
         {'name': 'command -> state latency p99', 'measured': latency_p99, 'target': '<= 1.5',

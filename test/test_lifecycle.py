@@ -72,10 +72,20 @@ class Lifecycle:
         return self.call(self.get, self.GetState.Request()).current_state.label
 
 
-def count_stable(probe, topic: str, settle: float = 0.3) -> int:
-    """The number of messages on `topic` once none is in flight any more."""
-    time.sleep(settle)
-    return len(probe.messages(topic))
+def count_stable(probe, topic: str, quiet: float = 0.5, timeout: float = 15.0) -> int:
+    """The number of messages on `topic` once none is in flight any more: the
+    count once it has not changed for `quiet` s (a fixed sleep instead would
+    miss a delivery that a loaded machine holds up for longer than it)."""
+    count, changed = len(probe.messages(topic)), time.monotonic()
+    deadline = changed + timeout
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+        now_count = len(probe.messages(topic))
+        if now_count != count:
+            count, changed = now_count, time.monotonic()
+        elif time.monotonic() - changed >= quiet:
+            return count
+    raise AssertionError(f'{topic}: messages still arriving after {timeout} s')
 
 
 def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
