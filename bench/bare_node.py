@@ -1,6 +1,9 @@
 """The benchmark's floor: a bare rclpy process with a 1 kHz steady timer that
 publishes the same two messages as the simulator (joint_states and
-reaction_wrench), with no physics.
+reaction_wrench), with no physics. A brake_torque command shows in the next
+tick's rotor effort (-torque, as the sim's J_z omega' with J_z = 1), so the
+probe times the floor's command -> state latency as it times the sim's: the
+wait for the next tick and the delivery both ways, nothing else.
 
     python bench/bare_node.py events|single [messages|cdr]
 
@@ -18,6 +21,7 @@ import rclpy.clock  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
 
 from blade_osc.cdr_template import CdrTemplate  # noqa: E402
 from blade_osc.node_runtime import make_executor, spin  # noqa: E402
@@ -34,8 +38,13 @@ class Bare(Node):
         self.joint_cdr = CdrTemplate(JointState, fill_joint_state, 9)
         self.wrench_cdr = CdrTemplate(WrenchStamped, fill_reaction_wrench, 2)
         self.count = 0
+        self.rotor_effort = 0.0
+        self.create_subscription(Float64, 'brake_torque', self.on_brake_torque, 10)
         self.create_timer(1e-3, self.tick_cdr if publish_cdr else self.tick,
                           clock=rclpy.clock.Clock(clock_type=rclpy.clock.ClockType.STEADY_TIME))
+
+    def on_brake_torque(self, msg):
+        self.rotor_effort = -msg.data
 
     def tick(self):
         self.count += 1
@@ -43,7 +52,7 @@ class Bare(Node):
         self.joint_msg.header.stamp.sec = self.count // 1000
         self.joint_msg.position = [0.0, 0.0, 0.0]
         self.joint_msg.velocity = [0.0, 0.0, 0.0]
-        self.joint_msg.effort = [0.0, 0.0, 0.0]
+        self.joint_msg.effort = [self.rotor_effort, 0.0, 0.0]
         self.joints.publish(self.joint_msg)
         self.wrench_msg.header.stamp = self.joint_msg.header.stamp
         self.wrench.publish(self.wrench_msg)
@@ -51,7 +60,8 @@ class Bare(Node):
     def tick_cdr(self):
         self.count += 1
         sec, nanosec = divmod(self.count * 1_000_000, 1_000_000_000)
-        self.joints.publish(self.joint_cdr.pack(sec, nanosec, (0.0,) * 9))
+        self.joints.publish(self.joint_cdr.pack(sec, nanosec,
+                                                (0.0,) * 6 + (self.rotor_effort, 0.0, 0.0)))
         self.wrench.publish(self.wrench_cdr.pack(sec, nanosec, (0.0, 0.0)))
 
 

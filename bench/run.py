@@ -172,8 +172,10 @@ def bench_real_time(short: bool, repeats: int) -> dict:
         if executor == 'events':  # the floor with the sim's way of publishing
             peers.append(('bare_events_cdr', bare + [executor, 'cdr']))
         for name, command in peers:
-            runs = [run_loop(command, seconds if name == 'sim_events' else min(seconds, 10.0),
-                             commands=name.startswith('sim'))
+            # The floors take the same commands (their latency is the floor's);
+            # the CDR floor runs as long as the sim, for as many of them.
+            long = name in ('sim_events', 'bare_events_cdr')
+            runs = [run_loop(command, seconds if long else min(seconds, 10.0))
                     for _ in range(repeats)]
             results[name] = {'runs': runs,
                              'cpu_percent': spread(r['cpu_percent'] for r in runs)}
@@ -340,6 +342,9 @@ def main(argv=None) -> int:
                                          for r in loop['bare_events_cdr']['runs'])
     latency_p99 = statistics.median(r.get('command_latency_ms', {}).get('p99', float('nan'))
                                     for r in sim_runs)
+    floor_latency_p99 = statistics.median(
+        r.get('command_latency_ms', {}).get('p99', float('nan'))
+        for r in loop['bare_events_cdr']['runs'])
     dop = batch['DOP853']['seconds']['median'] / batch['simulate']['seconds']['median']
     rows = [
         {'name': 'sim CPU / bare-rclpy floor (EventsExecutor)', 'measured': sim_cpu / floor_cpu,
@@ -360,6 +365,9 @@ def main(argv=None) -> int:
          'target': '<= 1.0', 'unit': 'ms', 'met': abs(sim.get('drift_ms', 1e9)) <= 1.0},
         {'name': 'command -> state latency p99', 'measured': latency_p99, 'target': '<= 1.5',
          'unit': 'ms', 'met': latency_p99 <= 1.5},
+        {'name': 'command -> state latency p99 / bare CDR floor p99 (next tick, no physics)',
+         'measured': latency_p99 / floor_latency_p99, 'target': '<= 1.3', 'unit': 'ratio',
+         'met': latency_p99 / floor_latency_p99 <= 1.3},
         {'name': 'sustained RTF (overruns <= timer floor)', 'measured': float(rtf['sustained']),
          'target': '>= 50', 'unit': 'x', 'met': rtf['sustained'] >= 50},
         {'name': 'sustained RTF (no overrun at all)', 'measured': float(rtf['strict']),
