@@ -141,6 +141,9 @@ def run_loop(target: list[str], seconds: float, warmup: float = 2.0,
             # source, without the delivery's and the probe's jitter.
             result['wakeup_period_ms'] = {q: float(last[f'wakeup_period_{q}_ms'])
                                           for q in ('p50', 'p99', 'max')}
+        if last.get('wakeup_work_p50_ms'):
+            result['wakeup_work_ms'] = {q: float(last[f'wakeup_work_{q}_ms'])
+                                        for q in ('p50', 'p99', 'max')}
     return result
 
 
@@ -151,11 +154,12 @@ def sim_command(executor: str, *parameters: str) -> list[str]:
     return ['env', f'BLADE_OSC_EXECUTOR={executor}'] + command
 
 
-def timer_floor(seconds: float, period: float, priority: int = 0) -> dict:
+def timer_floor(seconds: float, period: float, priority: int = 0, work: float = 0.0) -> dict:
     """The machine's timer floor (bench/timer_floor.py) at `period`, for
-    `seconds`, under SCHED_FIFO `priority` (0: the default scheduling)."""
+    `seconds`, under SCHED_FIFO `priority` (0: the default scheduling), busy
+    for `work` s of each period (0: idle)."""
     output = subprocess.run([sys.executable, str(HERE / 'timer_floor.py'), str(seconds),
-                             str(period)] + ([str(priority)] if priority else []),
+                             str(period), str(priority), '--work-s', str(work)],
                             capture_output=True, text=True, check=True).stdout
     return json.loads(output)
 
@@ -195,11 +199,15 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
     held: `keeps_pace`, sim time kept up (no catch-up throttling);
     `sustained`, that, no wake-up whose own work outlasted its period, and
     no more late wake-ups than the floor misses slots (plus 0.1 % of
-    wake-ups, for counting noise); `strict`, that with no overrun at all.
-    With `priority`, the sim runs with realtime_priority and the floor under
+    wake-ups, for counting noise); `strict`, that with no overrun at all;
+    `as_busy_floor`, that the sim misses slots and overruns its work no more
+    often than the floor does when busy for the sim's median work time of
+    each period (timer_floor.py --work-s; + 0.1 % each), i.e. no more than
+    this machine stalls any loop with the sim's duty cycle.
+    With `priority`, the sim runs with realtime_priority and the floors under
     the same SCHED_FIFO priority."""
     seconds = 3.0 if short else 10.0
-    best = {'keeps_pace': 0.0, 'sustained': 0.0, 'strict': 0.0}
+    best = {'keeps_pace': 0.0, 'sustained': 0.0, 'strict': 0.0, 'as_busy_floor': 0.0}
     holding = dict.fromkeys(best, True)
     trials = []
     for factor in (5, 10, 20, 50, 100, 200):
@@ -209,6 +217,8 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
                        seconds, warmup=2.0, commands=False)
         period = max(1.0 / (100 * factor), 1e-3)  # the sim's wake-up period (sim_node)
         floor = timer_floor(seconds, period, priority)
+        work = run.get('wakeup_work_ms', {}).get('p50', 0.0) * 1e-3
+        busy_floor = timer_floor(seconds, period, priority, work)
         # Over the span of the diagnostics the counts come from.
         wakeups = run.get('diagnostics_sim_s', seconds * factor) / factor / period
         overruns, throttled = run.get('overruns'), run.get('catch_up_throttled')
@@ -218,6 +228,11 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
         passed['sustained'] = (passed['keeps_pace'] and work_overruns == 0
                                and overruns / wakeups <= floor_rate + 1e-3)
         passed['strict'] = passed['sustained'] and overruns == 0
+        passed['as_busy_floor'] = (
+            passed['keeps_pace']
+            and overruns / wakeups <= busy_floor['missed_slots'] / busy_floor['wakeups'] + 1e-3
+            and work_overruns / wakeups
+            <= busy_floor['work_overruns'] / busy_floor['wakeups'] + 1e-3)
         for name in best:
             holding[name] = holding[name] and passed[name]
             if holding[name]:
@@ -225,12 +240,19 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
         trials.append({'real_time_factor': factor, 'overruns': overruns, 'throttled': throttled,
                        'work_overruns': work_overruns,
                        'wakeups': wakeups, 'floor_missed_slots': floor['missed_slots'],
-                       'floor_wakeups': floor['wakeups'], 'cpu_percent': run['cpu_percent'],
+                       'floor_wakeups': floor['wakeups'], 'work_p50_ms': work * 1e3,
+                       'busy_floor_missed_slots': busy_floor['missed_slots'],
+                       'busy_floor_work_overruns': busy_floor['work_overruns'],
+                       'busy_floor_wakeups': busy_floor['wakeups'],
+                       'cpu_percent': run['cpu_percent'],
                        'sim_lag_s': run.get('sim_lag_s'), 'messages': run['messages'],
                        'scheduling': run.get('scheduling')})
         print(f'  RTF {factor}: overruns {overruns} of {wakeups:.0f} wake-ups (timer floor: '
               f'{floor["missed_slots"]} of {floor["wakeups"]}), work overruns {work_overruns}, '
-              f'throttled {throttled}, cpu {run["cpu_percent"]:.0f} %', flush=True)
+              f'throttled {throttled}, cpu {run["cpu_percent"]:.0f} %; work p50 '
+              f'{work * 1e3:.3f} ms, the floor busy as long: missed {busy_floor["missed_slots"]}, '
+              f'work overruns {busy_floor["work_overruns"]} of {busy_floor["wakeups"]}',
+              flush=True)
         if not holding['keeps_pace']:
             break
     return {**best, 'seconds': seconds, 'trials': trials}
@@ -378,6 +400,12 @@ def main(argv=None) -> int:
         {'name': f'sustained RTF, no overrun, realtime_priority {RT_PRIORITY}',
          'measured': float(rtf_fifo['strict']) if fifo else 'no FIFO', 'target': '>= 50',
          'unit': 'x', 'met': fifo and rtf_fifo['strict'] >= 50},
+        {'name': 'sustained RTF (late and overrun no more than the floor busy as long)',
+         'measured': float(rtf['as_busy_floor']), 'target': '>= 50', 'unit': 'x',
+         'met': rtf['as_busy_floor'] >= 50},
+        {'name': f'the same, realtime_priority {RT_PRIORITY}',
+         'measured': float(rtf_fifo['as_busy_floor']) if fifo else 'no FIFO', 'target': '>= 50',
+         'unit': 'x', 'met': fifo and rtf_fifo['as_busy_floor'] >= 50},
         {'name': 'RTF that keeps pace (no catch-up throttling)',
          'measured': float(rtf['keeps_pace']), 'target': '>= 50', 'unit': 'x',
          'met': rtf['keeps_pace'] >= 50},

@@ -6,13 +6,44 @@ reset, and the real-time factor. A late wake-up integrates every missed step,
 up to `max_catch_up` per wake-up, so sim time never drifts from the schedule
 and never skips a step; late wake-ups are counted as overruns.
 
-It also keeps the distribution of the periods between wake-ups (the
-periodicity statistics a ros2_control controller manager reports), in 10 us
-bins since the schedule last started.
+It also keeps the distributions of the periods between wake-ups and of
+each wake-up's work (the periodicity and execution-time statistics a
+ros2_control controller manager reports), in 10 us bins since the schedule
+last started.
 """
 from __future__ import annotations
 
-PERIOD_BIN_NS = 10_000
+BIN_NS = 10_000
+
+
+class DurationHistogram:
+    """Durations in BIN_NS bins: percentiles (a bin's upper edge, so they err
+    on the long side by at most BIN_NS) and the exact maximum."""
+
+    def __init__(self):
+        self.counts = {}  # duration // BIN_NS -> how many
+        self.max_ns = 0
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def add(self, duration_ns: int) -> None:
+        key = duration_ns // BIN_NS
+        self.counts[key] = self.counts.get(key, 0) + 1
+        self.max_ns = max(self.max_ns, duration_ns)
+
+    def percentile(self, q: float) -> float | None:
+        """The q-th percentile, s (None: nothing recorded yet)."""
+        total = self.total
+        if total == 0:
+            return None
+        rank, seen = q / 100.0 * total, 0
+        for key in sorted(self.counts):
+            seen += self.counts[key]
+            if seen >= rank:
+                break
+        return (key + 1) * BIN_NS * 1e-9
 
 
 class Pacer:
@@ -31,41 +62,29 @@ class Pacer:
         self.throttled = 0  # wake-ups that hit max_catch_up (sim time lags the wall)
         self.anchor_ns = 0
         self.anchor_step = 0
-        self.period_counts = {}  # wake-up period // PERIOD_BIN_NS -> wake-ups
-        self.period_max_ns = 0
+        self.periods = DurationHistogram()  # between wake-ups
+        self.work = DurationHistogram()  # of the wake-ups that had steps due
         self._last_wakeup_ns = None
 
     def work_done(self, started_ns: int, ended_ns: int, steps: int) -> None:
-        """Count a wake-up whose work on `steps` steps took longer than the wall
-        time they stand for (a catch-up of several periods may take as long)."""
-        if steps > 0 and ended_ns - started_ns > steps * self.dt_ns / self.real_time_factor:
-            self.work_overruns += 1
+        """Record a wake-up's work on `steps` steps, and count it if it took
+        longer than the wall time they stand for (a catch-up of several
+        periods may take as long)."""
+        if steps > 0:
+            self.work.add(ended_ns - started_ns)
+            if ended_ns - started_ns > steps * self.dt_ns / self.real_time_factor:
+                self.work_overruns += 1
 
     def start(self, now_ns: int, step_count: int) -> None:
         self.anchor_ns, self.anchor_step = now_ns, step_count
         # A pause, or a new real_time_factor, is not a period of this schedule.
-        self.period_counts, self.period_max_ns, self._last_wakeup_ns = {}, 0, None
+        self.periods, self.work, self._last_wakeup_ns = (DurationHistogram(),
+                                                         DurationHistogram(), None)
 
     def record_wakeup(self, now_ns: int) -> None:
         if self._last_wakeup_ns is not None:
-            period = now_ns - self._last_wakeup_ns
-            key = period // PERIOD_BIN_NS
-            self.period_counts[key] = self.period_counts.get(key, 0) + 1
-            self.period_max_ns = max(self.period_max_ns, period)
+            self.periods.add(now_ns - self._last_wakeup_ns)
         self._last_wakeup_ns = now_ns
-
-    def period_percentile(self, q: float) -> float | None:
-        """The q-th percentile of the wake-up periods, s: the upper edge of its
-        bin, so it errs on the long side by at most PERIOD_BIN_NS (None: none yet)."""
-        total = sum(self.period_counts.values())
-        if total == 0:
-            return None
-        rank, seen = q / 100.0 * total, 0
-        for key in sorted(self.period_counts):
-            seen += self.period_counts[key]
-            if seen >= rank:
-                break
-        return (key + 1) * PERIOD_BIN_NS * 1e-9
 
     def target(self, now_ns: int) -> int:
         """The step count the schedule asks for at now_ns."""

@@ -556,18 +556,23 @@ class SimRig(Entities):
             status.message += f' (fault injection: {self.faults.active()})'
         now = time.monotonic_ns()
 
-        def periodicity(q):
-            period = self.pacer.period_percentile(q)
-            return '' if period is None else f'{period * 1e3:.2f}'
+        def ms(histogram, q):
+            duration = histogram.percentile(q)
+            return '' if duration is None else f'{duration * 1e3:.2f}'
+        periods, work = self.pacer.periods, self.pacer.work
         values = {'sim_time': f'{emulator.t:.6f}', 'mode': emulator.mode,
                   'command': f'{emulator.command:g}',
                   'overruns': str(self.pacer.overruns),
                   'work_overruns': str(self.pacer.work_overruns),
                   'catch_up_throttled': str(self.pacer.throttled),
                   # Since the schedule last started (activation, resume, reset, a new RTF).
-                  'wakeup_period_p50_ms': periodicity(50),
-                  'wakeup_period_p99_ms': periodicity(99),
-                  'wakeup_period_max_ms': f'{self.pacer.period_max_ns * 1e-6:.3f}',
+                  'wakeup_period_p50_ms': ms(periods, 50),
+                  'wakeup_period_p99_ms': ms(periods, 99),
+                  'wakeup_period_max_ms': f'{periods.max_ns * 1e-6:.3f}',
+                  # Each wake-up's integrating and publishing (its execution time).
+                  'wakeup_work_p50_ms': ms(work, 50),
+                  'wakeup_work_p99_ms': ms(work, 99),
+                  'wakeup_work_max_ms': f'{work.max_ns * 1e-6:.3f}',
                   'lag_s': f'{max(0.0, self.pacer.lag(now, emulator.step_count)):.6f}',
                   'real_time_factor': f'{self.pacer.real_time_factor:g}',
                   'scheduling': self.scheduling,

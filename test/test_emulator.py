@@ -434,23 +434,38 @@ def test_work_overruns_count_wakeups_whose_work_outlasts_the_period():
 def test_pacer_periodicity_statistics_in_10_us_bins():
     pacer = Pacer(1e-3, 1.0, steps_per_wakeup=1, max_catch_up=100)
     pacer.start(0, 0)
-    assert pacer.period_percentile(99) is None
+    assert pacer.periods.percentile(99) is None
     now = 0
     periods = [1_000_000] * 97 + [1_004_999, 2_500_000, 7_000_000]  # ns
     pacer.record_wakeup(now)  # the first wake-up has no period yet
     for period in periods:
         now += period
         pacer.record_wakeup(now)
-    assert sum(pacer.period_counts.values()) == 100
+    assert pacer.periods.total == 100
     # Upper bin edges: 1 ms lies in [1.00, 1.01) ms, 1.004999 ms too.
-    assert pacer.period_percentile(50) == pytest.approx(1.01e-3, abs=1e-12)
-    assert pacer.period_percentile(98) == pytest.approx(1.01e-3, abs=1e-12)
-    assert pacer.period_percentile(99) == pytest.approx(2.51e-3, abs=1e-12)
-    assert pacer.period_percentile(100) == pytest.approx(7.01e-3, abs=1e-12)
-    assert pacer.period_max_ns == 7_000_000
+    assert pacer.periods.percentile(50) == pytest.approx(1.01e-3, abs=1e-12)
+    assert pacer.periods.percentile(98) == pytest.approx(1.01e-3, abs=1e-12)
+    assert pacer.periods.percentile(99) == pytest.approx(2.51e-3, abs=1e-12)
+    assert pacer.periods.percentile(100) == pytest.approx(7.01e-3, abs=1e-12)
+    assert pacer.periods.max_ns == 7_000_000
     pacer.start(now + 10**9, 1000)  # a resume: the pause is no period
     pacer.record_wakeup(now + 10**9)
-    assert pacer.period_percentile(99) is None and pacer.period_max_ns == 0
+    assert pacer.periods.percentile(99) is None and pacer.periods.max_ns == 0
+
+
+def test_pacer_work_statistics_count_wakeups_with_steps_only():
+    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=1, max_catch_up=100)
+    pacer.start(0, 0)
+    for k in range(99):
+        pacer.work_done(k * MS, k * MS + 150_000, 1)  # 0.15 ms of work
+    pacer.work_done(100 * MS, 100 * MS + 3 * MS, 3)  # a catch-up of 3 steps in 3 ms
+    pacer.work_done(200 * MS, 200 * MS + 50 * MS, 0)  # nothing due: not a work sample
+    assert pacer.work.total == 100 and pacer.work_overruns == 0
+    assert pacer.work.percentile(50) == pytest.approx(0.16e-3, abs=1e-12)
+    assert pacer.work.percentile(100) == pytest.approx(3.01e-3, abs=1e-12)
+    assert pacer.work.max_ns == 3 * MS
+    pacer.start(300 * MS, 100)
+    assert pacer.work.percentile(50) is None and pacer.work.max_ns == 0
 
 
 def _advance_step_by_step(em: Emulator, steps: int) -> bool:
