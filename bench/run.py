@@ -200,10 +200,11 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
     `sustained`, that, no wake-up whose own work outlasted its period, and
     no more late wake-ups than the floor misses slots (plus 0.1 % of
     wake-ups, for counting noise); `strict`, that with no overrun at all;
-    `as_busy_floor`, that the sim misses slots and overruns its work no more
-    often than the floor does when busy for the sim's median work time of
-    each period (timer_floor.py --work-s; + 0.1 % each), i.e. no more than
-    this machine stalls any loop with the sim's duty cycle.
+    `as_busy_floor`, that the sim's median work fits in its period and it
+    misses slots and overruns its work no more often than the floor does
+    when busy for that median work time of each period (timer_floor.py
+    --work-s; + 0.1 % each), i.e. no more than this machine stalls any loop
+    with the sim's duty cycle (the floor runs alone, without the probe).
     With `priority`, the sim runs with realtime_priority and the floors under
     the same SCHED_FIFO priority."""
     seconds = 3.0 if short else 10.0
@@ -228,8 +229,10 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
         passed['sustained'] = (passed['keeps_pace'] and work_overruns == 0
                                and overruns / wakeups <= floor_rate + 1e-3)
         passed['strict'] = passed['sustained'] and overruns == 0
+        # Only while the sim's median work fits in its period: past that no
+        # loop keeps the rate, the floor busy as long included.
         passed['as_busy_floor'] = (
-            passed['keeps_pace']
+            passed['keeps_pace'] and 0.0 < work < period
             and overruns / wakeups <= busy_floor['missed_slots'] / busy_floor['wakeups'] + 1e-3
             and work_overruns / wakeups
             <= busy_floor['work_overruns'] / busy_floor['wakeups'] + 1e-3)
