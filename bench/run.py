@@ -178,8 +178,8 @@ def bench_real_time(short: bool, repeats: int) -> dict:
         for name, command in peers:
             # The floors take the same commands (their latency is the floor's);
             # the CDR floor runs as long as the sim, for as many of them.
-            long = name in ('sim_events', 'bare_events_cdr')
-            runs = [run_loop(command, seconds if long else min(seconds, 10.0))
+            full_length = name in ('sim_events', 'bare_events_cdr')
+            runs = [run_loop(command, seconds if full_length else min(seconds, 10.0))
                     for _ in range(repeats)]
             results[name] = {'runs': runs,
                              'cpu_percent': spread(r['cpu_percent'] for r in runs)}
@@ -218,8 +218,13 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
                        seconds, warmup=2.0, commands=False)
         period = max(1.0 / (100 * factor), 1e-3)  # the sim's wake-up period (sim_node)
         floor = timer_floor(seconds, period, priority)
-        work = run.get('wakeup_work_ms', {}).get('p50', 0.0) * 1e-3
-        busy_floor = timer_floor(seconds, period, priority, work)
+        # The sim's median work, s: the middle of its 10 us bin (the
+        # diagnostics give the upper edge).
+        work = max(0.0, run.get('wakeup_work_ms', {}).get('p50', 0.0) - 0.005) * 1e-3
+        fits = 0.0 < work < period
+        busy_floor = (timer_floor(seconds, period, priority, work) if fits
+                      else {'missed_slots': None, 'work_overruns': None, 'wakeups': None,
+                            'work_ms': None})
         # Over the span of the diagnostics the counts come from.
         wakeups = run.get('diagnostics_sim_s', seconds * factor) / factor / period
         overruns, throttled = run.get('overruns'), run.get('catch_up_throttled')
@@ -232,7 +237,7 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
         # Only while the sim's median work fits in its period: past that no
         # loop keeps the rate, the floor busy as long included.
         passed['as_busy_floor'] = (
-            passed['keeps_pace'] and 0.0 < work < period
+            passed['keeps_pace'] and fits
             and overruns / wakeups <= busy_floor['missed_slots'] / busy_floor['wakeups'] + 1e-3
             and work_overruns / wakeups
             <= busy_floor['work_overruns'] / busy_floor['wakeups'] + 1e-3)
@@ -247,14 +252,17 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
                        'busy_floor_missed_slots': busy_floor['missed_slots'],
                        'busy_floor_work_overruns': busy_floor['work_overruns'],
                        'busy_floor_wakeups': busy_floor['wakeups'],
+                       'busy_floor_work_ms': busy_floor['work_ms'],
                        'cpu_percent': run['cpu_percent'],
                        'sim_lag_s': run.get('sim_lag_s'), 'messages': run['messages'],
                        'scheduling': run.get('scheduling')})
         print(f'  RTF {factor}: overruns {overruns} of {wakeups:.0f} wake-ups (timer floor: '
               f'{floor["missed_slots"]} of {floor["wakeups"]}), work overruns {work_overruns}, '
               f'throttled {throttled}, cpu {run["cpu_percent"]:.0f} %; work p50 '
-              f'{work * 1e3:.3f} ms, the floor busy as long: missed {busy_floor["missed_slots"]}, '
-              f'work overruns {busy_floor["work_overruns"]} of {busy_floor["wakeups"]}',
+              f'{work * 1e3:.3f} ms, the floor busy as long: '
+              + (f'missed {busy_floor["missed_slots"]}, work overruns '
+                 f'{busy_floor["work_overruns"]} of {busy_floor["wakeups"]} (its work p50 '
+                 f'{busy_floor["work_ms"]["p50"]:.3f} ms)' if fits else 'not run (work >= period)'),
               flush=True)
         if not holding['keeps_pace']:
             break
@@ -327,7 +335,7 @@ def table(rows) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--short', action='store_true', help='a quick run (about 2 min)')
+    parser.add_argument('--short', action='store_true', help='a quick run (about 3 min)')
     parser.add_argument('--out', default=str(HERE / 'results.json'))
     args = parser.parse_args(argv)
     use_loopback_profile()

@@ -10,10 +10,12 @@ their deadline (the simulator's overrun criterion). Like an rcl timer it then sk
 that have passed instead of firing once for each.
 
 With --work-s, each wake-up also runs a fixed computation calibrated at the
-start to take W seconds (a plain Python float loop): the floor then has the
-simulator's duty cycle, and `work_overruns` counts the wake-ups whose
-computation took longer than the period (the simulator's criterion), i.e.
-how often this machine stalls a loop that busy for that long.
+start to take W seconds back to back (a plain Python float loop): the floor
+then has about the simulator's duty cycle, and `work_overruns` counts the
+wake-ups whose computation took longer than the period (the simulator's
+criterion), i.e. how often this machine stalls a loop that busy for that
+long. `work_ms` is what the computation took after each sleep, for the
+reader to compare with the simulator's own work time.
 """
 import argparse
 import json
@@ -56,7 +58,7 @@ def main():
     iterations = iterations_for(options.work_s)
     period_ns = round(options.period * 1e9)
     slots = max(2, round(options.seconds / options.period))
-    wakeups = []
+    wakeups, work_ns = [], []
     start = time.monotonic_ns() + period_ns
     missed, work_overruns, slot = 0, 0, 0
     while slot < slots:
@@ -68,7 +70,9 @@ def main():
         wakeups.append(now)
         if iterations:
             busy(iterations)
-            work_overruns += time.monotonic_ns() - now > period_ns
+            worked = time.monotonic_ns() - now
+            work_ns.append(worked)
+            work_overruns += worked > period_ns
         # Slots passed by the end of the wake-up are skipped, and each skip
         # is a missed slot: the sim's next wake-up would find them due.
         late_slots = (time.monotonic_ns() - deadline) // period_ns
@@ -77,7 +81,11 @@ def main():
     periods = np.diff(np.array(wakeups)) * 1e-6
     print(json.dumps({'period_s': options.period, 'wakeups': len(wakeups),
                       'missed_slots': missed, 'work_s': options.work_s,
-                      'work_overruns': work_overruns,
+                      'work_iterations': iterations, 'work_overruns': work_overruns,
+                      # What the calibrated work took after each sleep (cold), ms.
+                      'work_ms': ({'p50': float(np.percentile(work_ns, 50)) * 1e-6,
+                                   'p99': float(np.percentile(work_ns, 99)) * 1e-6}
+                                  if work_ns else None),
                       'period_ms': {'p50': float(np.percentile(periods, 50)),
                                     'p99': float(np.percentile(periods, 99)),
                                     'max': float(periods.max())}}))

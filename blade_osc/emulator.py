@@ -161,7 +161,7 @@ class Emulator:
         """Brake with max_brake_torque once no valid command came for command_timeout."""
         if self.timed_out or self.command_timeout <= 0.0:
             return
-        if (self.step_count - self.last_command_step) * self.dt < self.command_timeout - 1e-12:
+        if not self._timed_out_after(self.step_count - self.last_command_step):
             return
         brake = self.limits.max_brake_torque
         self.integrator.apply_brake_torque(brake)
@@ -205,17 +205,23 @@ class Emulator:
                 self._check_command_timeout()  # the brake applies from this step's end
         return not self.failure
 
+    def _timed_out_after(self, steps_since_command: int) -> bool:
+        # 1e-12 s of slack: a timeout that is a whole number of steps fires
+        # at that step despite rounding in steps * dt.
+        return steps_since_command * self.dt >= self.command_timeout - 1e-12
+
     def _steps_to_timeout(self) -> int | float:
-        """Steps until the one after which _check_command_timeout fires (inf: never)."""
+        """How many steps, up to and including the one after which
+        _check_command_timeout fires (inf: it never will)."""
         if self.timed_out or self.command_timeout <= 0.0:
             return math.inf
         since = self.step_count - self.last_command_step
         steps = max(1, math.ceil((self.command_timeout - 1e-12) / self.dt) - since - 1)
-        # The same comparison as _check_command_timeout, so rounding cannot
-        # move the step it fires at.
-        while (since + steps) * self.dt < self.command_timeout - 1e-12:
+        # The guess moved onto the first step the same test fires at, so
+        # rounding cannot shift it.
+        while not self._timed_out_after(since + steps):
             steps += 1
-        while steps > 1 and (since + steps - 1) * self.dt >= self.command_timeout - 1e-12:
+        while steps > 1 and self._timed_out_after(since + steps - 1):
             steps -= 1
         return steps
 

@@ -195,6 +195,8 @@ class RigIntegrator:
             raise RuntimeError(f'run() on a {self.status} integrator')
         if self.richer is not None:
             raise RuntimeError('run() steps the paper model only: step() the richer one')
+        # omega_law is an OmegaRamp (all laws are, omega_law.py); its at() is
+        # written out below, and test_run_equals_step holds the two together.
         law, c, h = self.omega_law, self.coefficients, self.dt
         ramp_start, omega_start, rate = law.t_start, law.omega_start, law.rate
         t_stop, omega_stop = law.t_stop, law.omega_stop

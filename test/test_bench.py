@@ -31,8 +31,8 @@ def test_real_time_loop_and_timer_floor_measurements_run():
     periods = sim['wakeup_period_ms']  # the sim's own, from its diagnostics
     # p99 is a bin's upper edge (10 us, 2 decimals), max the exact value (3 decimals)
     assert 0.5 < periods['p50'] <= periods['p99'] <= periods['max'] + 0.0105
-    work = sim['wakeup_work_ms']  # each wake-up's own work: well under its 1 ms period
-    assert 0.0 < work['p50'] <= work['p99'] <= work['max'] + 0.0105 and work['p50'] < 1.0
+    work = sim['wakeup_work_ms']  # each wake-up's own work (upper bin edges, exact max)
+    assert 0.01 <= work['p50'] <= work['p99'] <= work['max'] + 0.0105
     # The bare floor shows each command in its next tick, as the sim does.
     bare = run.run_loop([sys.executable, str(run.HERE / 'bare_node.py'), 'events', 'cdr'],
                         2.0, warmup=2.0, commands=True)
@@ -43,3 +43,6 @@ def test_real_time_loop_and_timer_floor_measurements_run():
     busy = run.timer_floor(0.5, 1e-3, work=2e-4)  # with the sim's duty cycle
     assert busy['work_s'] == 2e-4 and 0 <= busy['work_overruns'] <= busy['wakeups'] <= 500
     assert 0 <= busy['missed_slots'] <= busy['wakeups']
+    # It did work in each wake-up (how long it took is the bench's to report).
+    assert busy['work_iterations'] > 0 and busy['work_ms']['p50'] > 0.0
+    assert floor['work_iterations'] == 0 and floor['work_ms'] is None

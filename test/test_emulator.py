@@ -4,6 +4,7 @@ End-stop times and rebounds are checked against an independent reference:
 scipy's DOP853 (rtol 1e-13) on a right-hand side written here, with event
 location for the impact.
 """
+import dataclasses
 import math
 import random
 
@@ -480,36 +481,63 @@ def _advance_step_by_step(em: Emulator, steps: int) -> bool:
     return not em.failure
 
 
-@pytest.mark.parametrize('name, end_stop, timeout', [
-    ('transient_iv', 'halt', 0.0),  # reaches +-L at 1.13 s, then held there
-    ('transient_iv', 'bounce', 0.0),
-    ('transient_iii', 'halt', 0.7),
-    ('transient_i', 'halt', 0.25),  # the timeout fires and is lifted again and again
-    ('forced', 'bounce', 0.0),
-])
-def test_advance_in_runs_equals_step_by_step(name, end_stop, timeout):
+def _bits(values) -> list[str]:
+    """Floats as their exact bits (float.hex tells -0.0 from 0.0)."""
+    return [float(value).hex() for value in values]
+
+
+# name, params changes, end stop, restitution, command timeout (s), commands per
+# chunk, whether parameters change between chunks, what the case must reach.
+RUN_CASES = {
+    'halt': ('transient_iv', {}, 'halt', 0.5, 0.0, 0.05, False, {'hit', 'held'}),
+    'timeout while held': ('transient_iv', {}, 'halt', 0.5, 1.5, 0.0, False,  # held from 1.13 s
+                           {'hit', 'held', 'timeout while held'}),
+    'bounce': ('transient_iv', {}, 'bounce', 0.5, 0.0, 0.05, False, {'hit'}),
+    'rest on a bounce stop': ('transient_iv', {}, 'bounce', 0.0, 0.0, 0.05, False,
+                              {'hit', 'held'}),
+    'timeouts': ('transient_i', {}, 'halt', 0.5, 0.25, 0.05, False, {'timeout'}),
+    'parameters change': ('transient_iii', {}, 'halt', 0.5, 0.7, 0.05, True, {'timeout'}),
+    'forced bounce': ('forced', {}, 'bounce', 0.5, 0.0, 0.05, False, {'hit'}),
+    'diverges': ('transient_i', {'k1': 1e7}, 'halt', 0.5, 0.0, 0.05, False, {'failure'}),
+}
+
+
+@pytest.mark.parametrize('case', list(RUN_CASES))
+def test_advance_in_runs_equals_step_by_step(case):
     """advance() in runs of integrator.run() gives bitwise the states, end-stop
     hits and timeouts of one _step() at a time, whatever the chunking, with
-    commands arriving between chunks."""
-    p = load_scenario(name).params
-    fast, reference = (Emulator(p, DT, Limits(end_stop=end_stop, restitution=0.5))
+    commands (and, in one case, a new timeout or damping) between chunks."""
+    name, changes, end_stop, restitution, timeout, command_rate, churn, expected = RUN_CASES[case]
+    p = dataclasses.replace(load_scenario(name).params, **changes)
+    fast, reference = (Emulator(p, DT, Limits(end_stop=end_stop, restitution=restitution))
                        for _ in range(2))
     for em in (fast, reference):
         em.set_command_timeout(timeout)
     rng = random.Random(3)
-    while fast.step_count < 15_000:
+    reached = set()
+    while fast.step_count < 15_000 and not fast.failure:
         chunk = rng.randint(1, 120)
         assert fast.advance(chunk) == _advance_step_by_step(reference, chunk)
-        if rng.random() < 0.05:
+        if rng.random() < command_rate:
             torque = rng.uniform(-0.5, 0.5)
             assert fast.command_brake_torque(torque) == reference.command_brake_torque(torque)
-        elif rng.random() < 0.02:
+        elif rng.random() < 0.4 * command_rate:
             omega = rng.uniform(0.0, 4.0)
             assert fast.command_omega(omega) == reference.command_omega(omega)
-        assert fast.state == reference.state
-        assert fast.step_count == reference.step_count
-        for field in ('end_stop_hits', 't_end_stop', 'latched_at', 'command_timeouts',
-                      'timed_out_at', 'mode', 'command', 'failure'):
+        if churn and rng.random() < 0.05:
+            seconds = rng.choice([0.0, DT, 2 * DT, 3 * DT - 1e-13, 0.3])
+            new = dataclasses.replace(p, damping=rng.uniform(0.0, 2.0))
+            for em in (fast, reference):
+                em.set_command_timeout(seconds)
+                em.set_params(new)
+        assert _bits(fast.state) == _bits(reference.state)
+        for field in ('step_count', 'end_stop_hits', 't_end_stop', 'latched_at',
+                      'command_timeouts', 'timed_out', 'timed_out_at', 'last_command_step',
+                      'mode', 'command', 'failure'):
             assert getattr(fast, field) == getattr(reference, field), field
-    # Every case reaches what it is there for: a stop or a timeout.
-    assert fast.end_stop_hits > 0 or fast.command_timeouts > 0
+        reached |= {'hit'} if fast.end_stop_hits else set()
+        reached |= {'held'} if fast.latched_at else set()
+        reached |= {'timeout'} if fast.command_timeouts else set()
+        reached |= {'timeout while held'} if fast.timed_out and fast.latched_at else set()
+        reached |= {'failure'} if fast.failure else set()
+    assert expected <= reached, f'{case}: reached only {reached}'

@@ -542,7 +542,7 @@ def test_run_equals_step(name, law):
         assert fast.run(chunk) == chunk
         for _ in range(chunk):
             assert reference.step() is None
-        assert fast.state == reference.state
+        assert [v.hex() for v in fast.state] == [v.hex() for v in reference.state]
         assert fast.step_count == reference.step_count
 
 
