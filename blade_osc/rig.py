@@ -114,6 +114,7 @@ class Watcher:
         self.live_statuses = set()  # statuses that have reported anything but STALE
         self.t_end_stop = ''
         self.sim_message = ''
+        self.sim_values = {}  # the sim's latest diagnostics values
         self.frozen = False  # True once the run is over: levels no longer count
         self.started = False  # set once the sim is unpaused
         self.sim_stopped = False  # the sim said it paused (duration) or halted
@@ -151,8 +152,8 @@ class Watcher:
                 if self.started and self.t > 0 and status.message.startswith(('paused',
                                                                               'halted')):
                     self.sim_stopped = True
-                values = {kv.key: kv.value for kv in status.values}
-                self.t_end_stop = values.get('t_end_stop', self.t_end_stop)
+                self.sim_values = {kv.key: kv.value for kv in status.values}
+                self.t_end_stop = self.sim_values.get('t_end_stop', self.t_end_stop)
 
     def monitor_level(self) -> str:
         levels = [level for name, level in self.levels.items()
@@ -164,10 +165,25 @@ class Watcher:
                 f'omega = {self.omega:6.3f} rad/s   monitor: {self.monitor_level()}')
 
 
+def writers_matched(sim_values: dict, subscribers: dict) -> bool:
+    """Whether the sim's diagnostics say each of its writers has matched the
+    subscriptions expected on its topic ({topic: count}; a topic the sim does
+    not publish, e.g. /clock with publish_clock off, is not waited for)."""
+    for topic, count in subscribers.items():
+        matched = sim_values.get('subscribers_' + topic.lstrip('/'), '')
+        if matched and int(matched) < count:
+            return False
+    return 'subscribers_joint_states' in sim_values
+
+
 def start_when_connected(node, executor, subscribers, children, SetBool,
-                         timeout: float = 30.0, stop_requested=lambda: False) -> bool:
-    """Wait until the sim publishes and every topic has its subscribers
-    ({topic: count}), then unpause the sim."""
+                         timeout: float = 30.0, stop_requested=lambda: False,
+                         sim_values=lambda: None) -> bool:
+    """Wait until the sim publishes, every topic has its subscribers
+    ({topic: count}) in the ROS graph and, if `sim_values()` gives the sim's
+    diagnostics values, its writers have matched them in DDS (the graph can
+    show a subscription before the writer has matched it, and a sample
+    published in between would not reach it); then unpause the sim."""
     client = node.create_client(SetBool, '/blade_sim/pause')
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and not stop_requested():
@@ -175,9 +191,11 @@ def start_when_connected(node, executor, subscribers, children, SetBool,
         if any(child.poll() is not None for child in children):
             print('rig: a node failed to start; see its messages above', file=sys.stderr)
             return False
+        values = sim_values()
         if (node.count_publishers('/joint_states') >= 1
                 and all(node.count_subscribers(topic) >= count
                         for topic, count in subscribers.items())
+                and (values is None or writers_matched(values, subscribers))
                 and client.service_is_ready()):
             future = client.call_async(SetBool.Request(data=False))
             executor.spin_until_future_complete(future, timeout_sec=5.0)
@@ -254,7 +272,8 @@ def main(argv=None) -> int:
     try:
         if not start_when_connected(node, executor, expected_subscribers(commands),
                                     list(children.values()), SetBool,
-                                    stop_requested=lambda: bool(stopped)):
+                                    stop_requested=lambda: bool(stopped),
+                                    sim_values=lambda: watcher.sim_values):
             return 1
         watcher.started = True
         interactive = sys.stdout.isatty()

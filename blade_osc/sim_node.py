@@ -576,6 +576,12 @@ class SimRig(Entities):
                   'lag_s': f'{max(0.0, self.pacer.lag(now, emulator.step_count)):.6f}',
                   'real_time_factor': f'{self.pacer.real_time_factor:g}',
                   'scheduling': self.scheduling,
+                  # Subscriptions each writer has matched in DDS (not just seen
+                  # in the ROS graph): what a launcher waits for before t = 0.
+                  'subscribers_joint_states': str(self.joint_pub.get_subscription_count()),
+                  'subscribers_reaction_wrench': str(self.wrench_pub.get_subscription_count()),
+                  'subscribers_clock': (str(self.clock_pub.get_subscription_count())
+                                        if self.clock_pub is not None else ''),
                   't_end_stop': ('' if emulator.t_end_stop is None
                                  else f'{emulator.t_end_stop:.6f}')}
         values.update({name: str(count) for name, count in emulator.counters().items()})

@@ -87,3 +87,19 @@ def test_rig_refuses_an_existing_run_directory(tmp_path):
     (tmp_path / 'run').mkdir()
     code, output, _ = run_rig(tmp_path, '--duration', '1', timeout=60)
     assert code == 2 and 'exists already' in output
+
+
+def test_writers_matched_waits_for_the_sims_own_match_counts():
+    """The rig un-pauses only once the sim's diagnostics say its writers have
+    matched every expected subscription (the graph alone can run ahead)."""
+    from blade_osc.rig import expected_subscribers, writers_matched
+    expected = expected_subscribers(['sim', 'monitor', 'record'])  # 3, 3 and 1
+    ready = {'subscribers_joint_states': '3', 'subscribers_reaction_wrench': '3',
+             'subscribers_clock': '1'}
+    assert writers_matched(ready, expected)
+    assert not writers_matched({}, expected)  # no diagnostics from the sim yet
+    for topic in ready:
+        assert not writers_matched({**ready, topic: '2' if topic != 'subscribers_clock'
+                                    else '0'}, expected), topic
+    # publish_clock off: the sim reports no /clock writer, and it is not waited for.
+    assert writers_matched({**ready, 'subscribers_clock': ''}, expected)
