@@ -52,6 +52,7 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 100)))
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import SetBool
 
@@ -75,6 +76,14 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
     sim_time = [0.0]
     node.create_subscription(Clock, '/clock', lambda msg: sim_time.__setitem__(
         0, msg.clock.sec + 1e-9 * msg.clock.nanosec), 10)
+    sim_values = {}  # the sim's latest diagnostics values: its writers' DDS matches
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if status.name == 'blade_sim: simulator':
+                sim_values.clear()
+                sim_values.update({kv.key: kv.value for kv in status.values})
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
     processes = {name: subprocess.Popen(command, stdout=subprocess.DEVNULL,
                                         stderr=subprocess.DEVNULL)
                  for name, command in commands.items()}
@@ -84,7 +93,8 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
     try:
         # monitor + recorder subscribe to joint_states before t = 0
         if not start_when_connected(node, executor, {'/joint_states': 2},
-                                    list(processes.values()), SetBool):
+                                    list(processes.values()), SetBool,
+                                    sim_values=lambda: sim_values):
             raise RuntimeError('the nodes did not connect')
         started = time.monotonic()
         # The timer floor under the same load, for as long as the run.
@@ -136,6 +146,11 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
         'joint_states': len(stamps), 'expected': expected,
         'complete': len(stamps) == expected,
         'stamps_exact': stamps == [k * period_ns for k in range(expected)],
+        # Where samples are missing, if any: at the start (the recorder not
+        # matched yet), at the end (stopped too soon) or in gaps.
+        'first_s': stamps[0] * 1e-9 if stamps else None,
+        'last_s': stamps[-1] * 1e-9 if stamps else None,
+        'gaps': sum(b - a != period_ns for a, b in zip(stamps, stamps[1:])),
     }
     result['scheduling'] = last_sim_status.get('scheduling')
     result['overruns'] = int(last_sim_status.get('overruns', -1))

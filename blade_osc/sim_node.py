@@ -138,6 +138,9 @@ def fill_clock(msg: Clock, stamp: Time, values) -> None:
     msg.clock = stamp
 
 
+STREAM_DEPTH = 1000  # joint_states, reaction_wrench, /clock: see _configure
+
+
 def locked(method):
     """Run `method` holding the node's lock: the wake-up thread integrates
     and publishes while the executor runs the commands, services, parameter
@@ -196,10 +199,15 @@ class SimRig(Entities):
         self._refusals_since_log = 0
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.joint_pub = self._publisher(JointState, 'joint_states', reliable)
-        self.wrench_pub = self._publisher(WrenchStamped, 'reaction_wrench', reliable)
+        # The state streams keep up to 1 s at 1 kHz for a reliable reader that
+        # has not acknowledged yet: with depth 10 a recorder whose process the
+        # OS stalled for over 10 ms lost samples (seen in the soak under load);
+        # a KEEP_LAST writer never blocks on a slow reader either way.
+        stream = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        self.joint_pub = self._publisher(JointState, 'joint_states', stream)
+        self.wrench_pub = self._publisher(WrenchStamped, 'reaction_wrench', stream)
         self.diagnostics_pub = self._publisher(DiagnosticArray, '/diagnostics', reliable)
-        self.clock_pub = (self._publisher(Clock, '/clock', reliable)
+        self.clock_pub = (self._publisher(Clock, '/clock', stream)
                           if get('publish_clock') else None)
         latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
         self.markers_pub = (self._publisher(MarkerArray, 'rig_markers', latest)
