@@ -323,6 +323,13 @@ def bench_batch(short: bool) -> dict:
     return {'simulate': {'error': sim_error, 'seconds': spread(times['simulate'])}, **peers}
 
 
+def rtf_row(name: str, result: dict, key: str, ran: bool = True) -> dict:
+    """A target row for one of bench_max_rtf's results (`ran`: False when the
+    FIFO series could not get SCHED_FIFO)."""
+    return {'name': name, 'measured': float(result[key]) if ran else 'no FIFO',
+            'target': '>= 50', 'unit': 'x', 'met': ran and result[key] >= 50}
+
+
 def table(rows) -> str:
     lines = [f'{"target":44} {"measured":>12} {"target":>12} {"unit":8} met']
     for row in rows:
@@ -401,25 +408,15 @@ def main(argv=None) -> int:
         {'name': 'command -> state latency p99 / bare CDR floor p99 (next tick, no physics)',
          'measured': latency_p99 / floor_latency_p99, 'target': '<= 1.3', 'unit': 'ratio',
          'met': latency_p99 / floor_latency_p99 <= 1.3},
-        {'name': 'sustained RTF (overruns <= timer floor)', 'measured': float(rtf['sustained']),
-         'target': '>= 50', 'unit': 'x', 'met': rtf['sustained'] >= 50},
-        {'name': 'sustained RTF (no overrun at all)', 'measured': float(rtf['strict']),
-         'target': '>= 50', 'unit': 'x', 'met': rtf['strict'] >= 50},
-        {'name': f'sustained RTF, realtime_priority {RT_PRIORITY}',
-         'measured': float(rtf_fifo['sustained']) if fifo else 'no FIFO', 'target': '>= 50',
-         'unit': 'x', 'met': fifo and rtf_fifo['sustained'] >= 50},
-        {'name': f'sustained RTF, no overrun, realtime_priority {RT_PRIORITY}',
-         'measured': float(rtf_fifo['strict']) if fifo else 'no FIFO', 'target': '>= 50',
-         'unit': 'x', 'met': fifo and rtf_fifo['strict'] >= 50},
-        {'name': 'sustained RTF (late and overrun no more than the floor busy as long)',
-         'measured': float(rtf['as_busy_floor']), 'target': '>= 50', 'unit': 'x',
-         'met': rtf['as_busy_floor'] >= 50},
-        {'name': f'the same, realtime_priority {RT_PRIORITY}',
-         'measured': float(rtf_fifo['as_busy_floor']) if fifo else 'no FIFO', 'target': '>= 50',
-         'unit': 'x', 'met': fifo and rtf_fifo['as_busy_floor'] >= 50},
-        {'name': 'RTF that keeps pace (no catch-up throttling)',
-         'measured': float(rtf['keeps_pace']), 'target': '>= 50', 'unit': 'x',
-         'met': rtf['keeps_pace'] >= 50},
+        rtf_row('sustained RTF (overruns <= timer floor)', rtf, 'sustained'),
+        rtf_row('sustained RTF (no overrun at all)', rtf, 'strict'),
+        rtf_row(f'sustained RTF, realtime_priority {RT_PRIORITY}', rtf_fifo, 'sustained', fifo),
+        rtf_row(f'sustained RTF, no overrun, realtime_priority {RT_PRIORITY}', rtf_fifo,
+                'strict', fifo),
+        rtf_row('sustained RTF (late and overrun no more than the floor busy as long)', rtf,
+                'as_busy_floor'),
+        rtf_row(f'the same, realtime_priority {RT_PRIORITY}', rtf_fifo, 'as_busy_floor', fifo),
+        rtf_row('RTF that keeps pace (no catch-up throttling)', rtf, 'keeps_pace'),
         {'name': 'batch: DOP853 time / simulate() time', 'measured': dop, 'target': '>= 20',
          'unit': 'ratio', 'met': dop >= 20 and batch['simulate']['error'] <= 1e-9
          and batch['DOP853']['equal_error']},
