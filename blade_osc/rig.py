@@ -32,6 +32,7 @@ from .scenarios import config_dir, load_scenario, scenario_names
 
 DEFAULT_SCENARIO = 'transient_i'  # what config/rig.yaml holds
 LEVEL_NAMES = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
+UNPAUSE_RESEND_AFTER = 2.0  # s without a reply to ~/pause(false) before it is sent again
 
 
 def parse_args(argv):
@@ -186,20 +187,29 @@ def start_when_connected(node, executor, subscribers, children, SetBool,
     published in between would not reach it); then unpause the sim."""
     client = node.create_client(SetBool, '/blade_sim/pause')
     deadline = time.monotonic() + timeout
+    pending, sent_at = None, 0.0
     while time.monotonic() < deadline and not stop_requested():
         executor.spin_once(timeout_sec=0.05)
         if any(child.poll() is not None for child in children):
             print('rig: a node failed to start; see its messages above', file=sys.stderr)
             return False
+        if pending is not None:
+            if pending.done():
+                return pending.result().success
+            if time.monotonic() - sent_at < UNPAUSE_RESEND_AFTER:
+                continue
+            # No reply: the sim may have acted on it but dropped the reply
+            # (rmw_fastrtps waits only 100 ms for this client's reply reader to
+            # match). pause(false) does nothing more when sent again.
+            client.remove_pending_request(pending)
+            pending = None
         values = sim_values()
         if (node.count_publishers('/joint_states') >= 1
                 and all(node.count_subscribers(topic) >= count
                         for topic, count in subscribers.items())
                 and (values is None or writers_matched(values, subscribers))
                 and client.service_is_ready()):
-            future = client.call_async(SetBool.Request(data=False))
-            executor.spin_until_future_complete(future, timeout_sec=5.0)
-            return future.done() and future.result().success
+            pending, sent_at = client.call_async(SetBool.Request(data=False)), time.monotonic()
     print(f'rig: the nodes did not connect within {timeout:.0f} s', file=sys.stderr)
     return False
 

@@ -99,6 +99,43 @@ class Processes:
             process.stop()
 
 
+# s: how long an idempotent request waits for its response before it is sent again
+RESEND_AFTER = 2.0
+
+
+def call_service(client, request, timeout: float = TIMEOUT, idempotent: bool = False,
+                 spin=None):
+    """The response to `request`. `spin(future, seconds)` runs the client's
+    executor until the future is done or the time is up; without it, another
+    thread spins the client's node.
+
+    A server acts on a request even when its reply never arrives: rmw_fastrtps
+    drops the reply if the server has not matched the client's reply reader
+    within 100 ms of the request (rclpy logs "failed to send response
+    (timeout)"). A fresh client on a loaded machine can hit that, and the
+    first call on each client here is a fresh client's. So a request that
+    does nothing more when sent twice (pause, parameters, a refusal) goes
+    again every RESEND_AFTER s without an answer; any other waits out
+    `timeout`."""
+    if not client.wait_for_service(timeout_sec=timeout):
+        raise AssertionError(f'{client.srv_name} not available within {timeout} s')
+    deadline = time.monotonic() + timeout
+    while True:
+        future = client.call_async(request)
+        seconds = min(RESEND_AFTER if idempotent else timeout, deadline - time.monotonic())
+        if spin is not None:
+            spin(future, max(seconds, 0.0))
+        else:
+            done = threading.Event()
+            future.add_done_callback(lambda _: done.set())
+            done.wait(max(seconds, 0.0))
+        if future.done():
+            return future.result()
+        client.remove_pending_request(future)
+        if time.monotonic() >= deadline:
+            raise AssertionError(f'{client.srv_name}: no response within {timeout} s')
+
+
 def wait_until(predicate, what: str, timeout: float = TIMEOUT, alive=None):
     """Poll `predicate` until it returns a true value (returned) or the deadline."""
     deadline = time.monotonic() + timeout
@@ -164,13 +201,10 @@ class Probe:
             return list(self.received[topic])
 
     def unpause_sim(self, timeout: float = TIMEOUT) -> None:
-        if not self.pause_client.wait_for_service(timeout_sec=timeout):
-            raise AssertionError('/blade_sim/pause not available')
-        done = threading.Event()
-        future = self.pause_client.call_async(self.SetBool.Request(data=False))
-        future.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout) or not future.result().success:
-            raise AssertionError('/blade_sim/pause(false) failed')
+        response = call_service(self.pause_client, self.SetBool.Request(data=False), timeout,
+                                idempotent=True)
+        if not response.success:
+            raise AssertionError(f'/blade_sim/pause(false) refused: {response.message}')
 
     def close(self) -> None:
         self._stop.set()

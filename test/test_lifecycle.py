@@ -10,7 +10,6 @@ import importlib.util
 import os
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
@@ -53,15 +52,17 @@ class Lifecycle:
         for client in (self.change, self.get):
             rp.wait_until(lambda client=client: client.service_is_ready(),
                           f'{client.srv_name}', rp.STARTUP_TIMEOUT, alive=process.assert_alive)
+        # A fresh client's first reply can be lost (rp.call_service), and a
+        # transition must not be sent twice: so change_state's first request
+        # is one the node refuses without a change (a label it does not
+        # know), which can be resent until it is answered.
+        unknown = self.ChangeState.Request()
+        unknown.transition.label = 'no_such_transition'
+        assert not self.call(self.change, unknown, idempotent=True).success
 
     @staticmethod
-    def call(client, request, timeout: float = rp.TIMEOUT):
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout):
-            raise AssertionError(f'{client.srv_name}: no response within {timeout} s')
-        return future.result()
+    def call(client, request, idempotent: bool = False):
+        return rp.call_service(client, request, idempotent=idempotent)
 
     def transition(self, transition_id: int) -> bool:
         request = self.ChangeState.Request()
@@ -69,7 +70,7 @@ class Lifecycle:
         return self.call(self.change, request).success
 
     def state(self) -> str:
-        return self.call(self.get, self.GetState.Request()).current_state.label
+        return self.call(self.get, self.GetState.Request(), idempotent=True).current_state.label
 
 
 def count_stable(probe, topic: str, quiet: float = 0.5, timeout: float = 15.0) -> int:
@@ -113,7 +114,7 @@ def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
         rp.wait_until(lambda: probe.node.count_publishers('/joint_states') >= 1,
                       'the joint_states publisher', alive=sim.assert_alive)
         rp.wait_until(lambda: step.service_is_ready(), '/blade_sim/step', alive=sim.assert_alive)
-        refused = Lifecycle.call(step, Trigger.Request())
+        refused = Lifecycle.call(step, Trigger.Request(), idempotent=True)  # refused: no change
         assert not refused.success and 'not active' in refused.message
         time.sleep(0.7)
         assert probe.messages('/joint_states') == [] and probe.messages('/clock') == []

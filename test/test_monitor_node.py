@@ -44,6 +44,7 @@ from std_msgs.msg import Bool, Float64  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
 from blade_osc.safety import ERROR, OK, STALE, STATUS_NAMES, WARN  # noqa: E402
+from ros_processes import call_service  # noqa: E402
 
 REPO = conftest.REPO
 RIG_YAML = 'config/rig.yaml'
@@ -177,17 +178,15 @@ class Probe:
                 raise AssertionError(f'timed out after {timeout:g} s waiting for {what}\n{logs}')
             self.executor.spin_once(timeout_sec=0.02)
 
-    def call(self, srv_type, name: str, request, processes=()):
-        # One client per service, kept: a fresh client's first request can be
-        # answered before the server has matched its reply reader, and be lost.
+    def call(self, srv_type, name: str, request, processes=(), idempotent: bool = True):
+        # One client per service, kept: a fresh client's first reply can be
+        # lost (call_service), a used one's is not.
         client = self.clients.get(name)
         if client is None:
             client = self.clients[name] = self.node.create_client(srv_type, name)
         self.wait_for(client.service_is_ready, f'service {name}', STARTUP_TIMEOUT, processes)
-        future = client.call_async(request)
-        self.executor.spin_until_future_complete(future, timeout_sec=TIMEOUT)
-        assert future.done(), f'{name}: no response within {TIMEOUT:g} s'
-        return future.result()
+        return call_service(client, request, TIMEOUT, idempotent, spin=lambda future, seconds:
+                            self.executor.spin_until_future_complete(future, seconds))
 
     def set_parameter(self, name: str, value, processes=()):
         request = SetParameters.Request(parameters=[Parameter(name, value=value)
@@ -328,7 +327,8 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         assert 'bead position ERROR' in response.message
 
         # -- reset the sim: the bead is back inside, still braked; then ~/reset releases
-        assert probe.call(Trigger, '/blade_sim/reset', Trigger.Request(), both).success
+        assert probe.call(Trigger, '/blade_sim/reset', Trigger.Request(), both,
+                          idempotent=False).success
         probe.wait_for(lambda: [j for j in since_reset(probe.joints) if j[2] == 0.0],
                        'the shaft braked to rest after the sim reset', TIMEOUT, both)
         probe.wait_for(lambda: probe.last(POSITION)[0] == OK and probe.last(FORECAST)[2].get(

@@ -18,14 +18,13 @@ import random
 import statistics
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
 
 import conftest
 from ros_processes import (REPO, STARTUP_TIMEOUT, TIMEOUT, NodeProcess, Probe, Processes,
-                           stamp_s, wait_until)
+                           call_service, stamp_s, wait_until)
 
 # rclpy-based imports after conftest, which has set the loopback environment.
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
@@ -68,14 +67,9 @@ class RigProbe(Probe):
         client = self.clients.get(name)
         if client is None:
             client = self.clients[name] = self.node.create_client(srv_type, name)
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise AssertionError(f'{name} not available')
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout):
-            raise AssertionError(f'{name}: no response within {timeout} s')
-        return future.result()
+        # Both services called here (set_parameters, the monitor's ~/reset) do
+        # nothing more when sent twice.
+        return call_service(client, request, timeout, idempotent=True)
 
     def set_parameters(self, node: str, **values) -> None:
         request = SetParameters.Request(parameters=[

@@ -103,3 +103,54 @@ def test_writers_matched_waits_for_the_sims_own_match_counts():
                                     else '0'}, expected), topic
     # publish_clock off: the sim reports no /clock writer, and it is not waited for.
     assert writers_matched({**ready, 'subscribers_clock': ''}, expected)
+
+
+def test_start_when_connected_sends_the_unpause_again_when_its_reply_is_lost(monkeypatch):
+    """rmw_fastrtps drops a reply when the server has not yet matched the
+    client's reply reader; the sim has still run the request. Here a stand-in
+    sim takes the first ~/pause(false) and never answers it, and answers the
+    second: the rig must not give up on the first."""
+    import threading
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import SetBool
+
+    from blade_osc import rig
+    monkeypatch.setattr(rig, 'UNPAUSE_RESEND_AFTER', 0.5)
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    stop, taken, server = threading.Event(), [], None
+    try:
+        stand_in = rclpy.create_node('blade_sim', context=context)
+        stand_in.create_publisher(JointState, '/joint_states', 10)
+        # In no executor: the thread below takes its requests itself.
+        pause = stand_in.create_service(SetBool, '/blade_sim/pause', lambda req, res: res)
+
+        def serve():
+            while not stop.is_set():
+                with pause.handle:
+                    request, header = pause.handle.service_take_request(SetBool.Request)
+                if request is None:
+                    time.sleep(0.01)
+                    continue
+                taken.append((time.monotonic(), request.data))
+                if len(taken) > 1:  # the first one's reply is "lost"
+                    pause.send_response(SetBool.Response(success=True), header)
+        server = threading.Thread(target=serve, daemon=True)
+        server.start()
+        node = rclpy.create_node('rig_under_test', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        assert rig.start_when_connected(node, executor, {}, [], SetBool, timeout=20.0)
+        assert [data for _, data in taken] == [False, False]
+        # Resent after the wait, not at once (less the stand-in's 10 ms polling).
+        assert taken[1][0] - taken[0][0] >= 0.5 - 0.02
+    finally:
+        stop.set()
+        if server is not None:
+            server.join(timeout=5)
+        context.try_shutdown()

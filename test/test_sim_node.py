@@ -50,7 +50,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
-from ros_processes import NodeProcess
+from ros_processes import NodeProcess, call_service
 from blade_osc.closed_form import closed_form  # noqa: E402
 from blade_osc.scenarios import load_scenario  # noqa: E402
 from blade_osc.simulate import simulate  # noqa: E402
@@ -130,6 +130,8 @@ class Probe:
     SingleThreadedExecutor in the same thread. /clock and reaction_wrench are
     kept serialized and read when a test asks for them."""
 
+    IDEMPOTENT = {'pause', 'set_parameters', 'get_parameters'}  # resent if unanswered
+
     JOINT_TOPICS = ('/joint_states', '/rig/joint_states')
 
     def __init__(self):
@@ -165,6 +167,7 @@ class Probe:
         node = self.node
         self.brake_pub = node.create_publisher(Float64, '/brake_torque', reliable)
         self.omega_pub = node.create_publisher(Float64, '/omega_cmd', reliable)
+        # ~/reset and ~/step do more when sent twice, so they are never resent.
         self.clients = {
             'reset': node.create_client(Trigger, '/blade_sim/reset'),
             'pause': node.create_client(SetBool, '/blade_sim/pause'),
@@ -312,15 +315,8 @@ class Probe:
 
     # -- acting -------------------------------------------------------------
     def call(self, service: str, request, timeout: float = TIMEOUT):
-        client = self.clients[service]
-        if not client.wait_for_service(timeout_sec=timeout):
-            raise AssertionError(f'service {client.srv_name} not available')
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
-        if not done.wait(timeout):
-            raise AssertionError(f'{client.srv_name}: no response within {timeout} s')
-        return future.result()
+        return call_service(self.clients[service], request, timeout,
+                            idempotent=service in self.IDEMPOTENT)
 
 
 def wait_until(predicate, what: str, timeout: float = TIMEOUT, alive=None, probe=None):
