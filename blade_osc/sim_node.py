@@ -138,7 +138,7 @@ def fill_clock(msg: Clock, stamp: Time, values) -> None:
     msg.clock = stamp
 
 
-STREAM_DEPTH = 1000  # joint_states, reaction_wrench, /clock: see _configure
+STREAM_DEPTH = 200  # joint_states, reaction_wrench, /clock: see _configure
 
 
 def locked(method):
@@ -199,10 +199,13 @@ class SimRig(Entities):
         self._refusals_since_log = 0
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        # The state streams keep up to 1 s at 1 kHz for a reliable reader that
-        # has not acknowledged yet: with depth 10 a recorder whose process the
-        # OS stalled for over 10 ms lost samples (seen in the soak under load);
-        # a KEEP_LAST writer never blocks on a slow reader either way.
+        # The state streams keep 0.2 s at 1 kHz for a reliable reader that has
+        # not acknowledged yet: with depth 10 a recorder whose process the OS
+        # stalled for over 10 ms lost samples (seen in the soak under load);
+        # a KEEP_LAST writer never blocks on a slow reader either way. Not
+        # more: Fast DDS then blocks a write for 1.5-2.4 ms about every
+        # 0.76 x depth samples (measured with 1000: an overrun every 0.76 s
+        # at 1 kHz; with 200, none in 20 s).
         stream = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self.joint_pub = self._publisher(JointState, 'joint_states', stream)
         self.wrench_pub = self._publisher(WrenchStamped, 'reaction_wrench', stream)
