@@ -9,8 +9,9 @@
    SingleThreadedExecutor.
 2. Faster than real time: the highest real_time_factor the simulator keeps
    up with (publishing at 100 Hz of sim time) without overruns, with the
-   default scheduling and with realtime_priority (SCHED_FIFO; the timer
-   floor beside it then runs under the same priority).
+   default scheduling, with realtime_priority (SCHED_FIFO; the timer floor
+   beside it then runs under the same priority), and with max_wakeup_rate
+   200 (several samples per wake-up; the floor at the same period).
 3. Batch: simulate() of 10 s at 1 kHz against scipy solve_ivp DOP853 and LSODA
    tuned to the same final error against the closed form.
 4. Closed form: the fast scipy.special path against mpmath.
@@ -41,6 +42,7 @@ from blade_osc.dds import use_loopback_profile  # noqa: E402
 
 TICKS = os.sysconf('SC_CLK_TCK')
 RT_PRIORITY = 10  # the sim's realtime_priority in the second faster-than-real-time series
+SLOW_WAKEUPS = 200.0  # the sim's max_wakeup_rate in the third, Hz
 
 
 def process_cpu_seconds(pid: int) -> float:
@@ -192,7 +194,7 @@ def bench_real_time(short: bool, repeats: int) -> dict:
     return results
 
 
-def bench_max_rtf(short: bool, priority: int = 0) -> dict:
+def bench_max_rtf(short: bool, priority: int = 0, max_wakeup_rate: float = 1000.0) -> dict:
     """Each real_time_factor for `seconds`, with the timer floor at the sim's
     wake-up period for as long right after it, up to the first that loses
     pace. Each result is the highest factor for which it and every lower one
@@ -206,7 +208,9 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
     --work-s; + 0.1 % each), i.e. no more than this machine stalls any loop
     with the sim's duty cycle (the floor runs alone, without the probe).
     With `priority`, the sim runs with realtime_priority and the floors under
-    the same SCHED_FIFO priority."""
+    the same SCHED_FIFO priority; with `max_wakeup_rate`, the sim wakes at
+    most that often, each wake-up publishing every sample due, and the floors
+    run at the same period."""
     seconds = 3.0 if short else 10.0
     best = {'keeps_pace': 0.0, 'sustained': 0.0, 'strict': 0.0, 'as_busy_floor': 0.0}
     holding = dict.fromkeys(best, True)
@@ -214,9 +218,11 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
     for factor in (5, 10, 20, 50, 100, 200):
         run = run_loop(sim_command('events', 'publish_rate:=100', 'publish_clock:=true',
                                    f'real_time_factor:={float(factor)}',
-                                   f'realtime_priority:={priority}'),
+                                   f'realtime_priority:={priority}',
+                                   f'max_wakeup_rate:={float(max_wakeup_rate)}'),
                        seconds, warmup=2.0, commands=False)
-        period = max(1.0 / (100 * factor), 1e-3)  # the sim's wake-up period (sim_node)
+        # The sim's wake-up period (sim_node._wakeup_period).
+        period = max(1.0 / (100 * factor), 1.0 / max_wakeup_rate)
         floor = timer_floor(seconds, period, priority)
         # The sim's median work, s: the middle of its 10 us bin (the
         # diagnostics give the upper edge).
@@ -266,7 +272,7 @@ def bench_max_rtf(short: bool, priority: int = 0) -> dict:
               flush=True)
         if not holding['keeps_pace']:
             break
-    return {**best, 'seconds': seconds, 'trials': trials}
+    return {**best, 'seconds': seconds, 'max_wakeup_rate': max_wakeup_rate, 'trials': trials}
 
 
 def bench_batch(short: bool) -> dict:
@@ -356,6 +362,8 @@ def main(argv=None) -> int:
     print(f'   the same with realtime_priority {RT_PRIORITY} (SCHED_FIFO, the floor too)',
           flush=True)
     rtf_fifo = bench_max_rtf(args.short, RT_PRIORITY)
+    print(f'   the same with max_wakeup_rate {SLOW_WAKEUPS:g} (the floors at its period)', flush=True)
+    rtf_slow = bench_max_rtf(args.short, max_wakeup_rate=SLOW_WAKEUPS)
     print('3. batch integration', flush=True)
     batch = bench_batch(args.short)
     print('4. closed form', flush=True)
@@ -417,6 +425,11 @@ def main(argv=None) -> int:
                 'as_busy_floor'),
         rtf_row(f'the same, realtime_priority {RT_PRIORITY}', rtf_fifo, 'as_busy_floor', fifo),
         rtf_row('RTF that keeps pace (no catch-up throttling)', rtf, 'keeps_pace'),
+        rtf_row(f'sustained RTF, max_wakeup_rate {SLOW_WAKEUPS:g}', rtf_slow, 'sustained'),
+        rtf_row(f'sustained RTF, no overrun, max_wakeup_rate {SLOW_WAKEUPS:g}', rtf_slow,
+                'strict'),
+        rtf_row(f'as the busy floor, max_wakeup_rate {SLOW_WAKEUPS:g}', rtf_slow,
+                'as_busy_floor'),
         {'name': 'batch: DOP853 time / simulate() time', 'measured': dop, 'target': '>= 20',
          'unit': 'ratio', 'met': dop >= 20 and batch['simulate']['error'] <= 1e-9
          and batch['DOP853']['equal_error']},
@@ -427,7 +440,8 @@ def main(argv=None) -> int:
                      'met': closed['speedup'] >= 100 and closed.get('max_rel_error', 1) <= 1e-10})
     results = {'short': args.short, 'machine': {'cpus': os.cpu_count()},
                'targets': rows, 'real_time_loop': loop, 'max_rtf': rtf,
-               'max_rtf_realtime_priority': rtf_fifo, 'batch': batch,
+               'max_rtf_realtime_priority': rtf_fifo, 'max_rtf_slow_wakeups': rtf_slow,
+               'batch': batch,
                'closed_form': closed}
     Path(args.out).write_text(json.dumps(results, indent=1, default=float))
     print()

@@ -72,6 +72,9 @@ SIM_PARAMETERS = {
     'max_catch_up': (0.1, 'most wall-clock time worth of steps (times real_time_factor) '
                      'integrated in one wake-up after a late one, s',
                      (0.001, 10.0), False),
+    'max_wakeup_rate': (1000.0, 'most wake-ups of the real-time loop per second of wall-clock '
+                        'time, Hz: where publications fall due faster (a high real_time_factor) '
+                        'each wake-up publishes every sample due at once', (1.0, 10000.0), False),
     'max_brake_torque': (10.0, 'largest |brake_torque| command accepted, N*m', (1e-6, 1e6), False),
     'max_omega': (100.0, 'largest |omega_cmd| accepted, rad/s', (1e-6, 1e4), False),
     'max_angular_accel': (1.0, 'slew rate at which omega tracks omega_cmd, rad/s^2',
@@ -297,10 +300,14 @@ class SimRig(Entities):
 
     def _wakeup_period(self) -> float:
         """Wall-clock period of the loop: one publish period of sim time, but
-        no more than 1 kHz of wake-ups (a fast real_time_factor then publishes
-        several samples per wake-up instead of paying the executor more often)."""
+        no more than max_wakeup_rate wake-ups per second. Past it, a fast
+        real_time_factor publishes several samples per wake-up: each wake-up
+        has a fixed cost (70-90 us here: the thread's wake-up, cold caches),
+        and a longer period leaves more slack for a late one to catch up in
+        at the same duty cycle (README, Performance)."""
         factor = self.pacer.real_time_factor
-        period = max(self.steps_per_publish / (self.integration_rate * factor), 1e-3)
+        period = max(self.steps_per_publish / (self.integration_rate * factor),
+                     1.0 / self._value('max_wakeup_rate'))
         self.pacer.steps_per_wakeup = max(1, round(period * factor * self.integration_rate))
         # In wall time, so that a fast real_time_factor does not turn an
         # ordinary few-ms hiccup into throttling.
@@ -354,8 +361,9 @@ class SimRig(Entities):
                 self.emulator.set_max_angular_accel(change.value)
             elif change.name in LIMIT_NAMES:
                 setattr(self.emulator.limits, change.name, change.value)
-            elif change.name == 'real_time_factor':
-                self.pacer.real_time_factor = change.value
+            elif change.name in ('real_time_factor', 'max_wakeup_rate'):
+                if change.name == 'real_time_factor':
+                    self.pacer.real_time_factor = change.value
                 if self.wakeups is not None:
                     self.wakeups.set_period(self._wakeup_period())
                 self._start_pacer()

@@ -42,6 +42,7 @@
     publish_clock: true
     start_paused: false
     max_catch_up: 0.1
+    max_wakeup_rate: 1000.0  # Hz of wall time; past it each wake-up publishes several samples
     realtime_priority: 0  # 1-99: SCHED_FIFO for the sim process (needs CAP_SYS_NICE); 0: default
     max_omega: 100.0
     marker_rate: 20.0  # Hz of wall time: rig_markers for RViz/Foxglove; 0: off

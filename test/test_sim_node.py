@@ -553,7 +553,7 @@ RTF_I = 5.0
 # What the tests on the transient I sim may change, as the sim starts with it.
 RIG_I_SETTINGS = dict(damping=1.0, k2=10.0, x0=0.0, duration=10.0, max_angular_accel=1.0,
                       real_time_factor=RTF_I, friction_kinetic=0.0, friction_static=0.0,
-                      incline=0.0)
+                      incline=0.0, max_wakeup_rate=1000.0)
 
 
 def start_transient_i(sims, fresh: bool = False) -> Rig:
@@ -770,6 +770,7 @@ REFUSED_PARAMETERS = [
     ('mass', 2.0, None, 'read-only'),
     ('publish_rate', 50, None, 'read-only'),
     ('real_time_factor', 0.0, None, 'out of range'),
+    ('max_wakeup_rate', 0.0, None, 'out of range'),
     ('end_stop', 'sticky', None, 'end_stop'),
     ('max_angular_accel', -math.inf, Parameter.Type.DOUBLE, 'out of range'),
 ]
@@ -819,6 +820,23 @@ def test_live_parameter_changes_apply_from_the_next_step(rig):
     x_old, _ = closed_form(unchanged, [j.t - there.t for j in later])
     assert max(abs(j.x - xo) for j, xo in zip(later, x_old)) > 1e-3, \
         'the test cannot tell the new coefficients from the old'
+
+
+def test_a_lower_max_wakeup_rate_publishes_every_sample_in_bursts(rig):
+    """The RTF 5 sim has a sample due every 2 ms of wall time; at 50 wake-ups
+    per second it publishes four per wake-up, and still every one, each with
+    its own stamp, on the closed form."""
+    assert rig.set_parameter('max_wakeup_rate', 50.0).successful
+    marks = rig.restart()
+    joints = rig.run_until(marks, 4.0)
+    steps = [round(j.t * 100) for j in joints]  # publish_rate 100: one sample per 10 ms
+    assert steps == list(range(steps[-1] + 1)), 'a sample is missing or repeated'
+    assert_matches_closed_form(transient_i(), sample(joints, 20))
+    diag = rig.latest_diag(lambda d: float(d.values['sim_time']) >= 2.0
+                           and d.values['wakeup_period_p50_ms'], marks['diag'],
+                           'diagnostics with the wake-up periods')
+    # 20 ms (10 us bins, upper edges), where 1000 Hz would be the 2 ms of one sample.
+    assert 19.9 <= float(diag.values['wakeup_period_p50_ms']) <= 20.5, diag.values
 
 
 def test_richer_model_parameters_run_the_richer_model(rig):
