@@ -348,7 +348,7 @@ def table(rows) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--short', action='store_true', help='a quick run (about 3 min)')
+    parser.add_argument('--short', action='store_true', help='a quick run (a few minutes)')
     parser.add_argument('--out', default=str(HERE / 'results.json'))
     args = parser.parse_args(argv)
     use_loopback_profile()
