@@ -187,7 +187,7 @@ def start_when_connected(node, executor, subscribers, children, SetBool,
     published in between would not reach it); then unpause the sim."""
     client = node.create_client(SetBool, '/blade_sim/pause')
     deadline = time.monotonic() + timeout
-    pending, sent_at = None, 0.0
+    pending, sent_at, sent = None, 0.0, 0
     while time.monotonic() < deadline and not stop_requested():
         executor.spin_once(timeout_sec=0.05)
         if any(child.poll() is not None for child in children):
@@ -210,7 +210,14 @@ def start_when_connected(node, executor, subscribers, children, SetBool,
                 and (values is None or writers_matched(values, subscribers))
                 and client.service_is_ready()):
             pending, sent_at = client.call_async(SetBool.Request(data=False)), time.monotonic()
-    print(f'rig: the nodes did not connect within {timeout:.0f} s', file=sys.stderr)
+            sent += 1
+    if stop_requested():
+        return False
+    if sent:
+        print(f'rig: the sim did not answer ~/pause(false) ({sent} sent) within {timeout:.0f} s',
+              file=sys.stderr)
+    else:
+        print(f'rig: the nodes did not connect within {timeout:.0f} s', file=sys.stderr)
     return False
 
 

@@ -105,11 +105,14 @@ def test_writers_matched_waits_for_the_sims_own_match_counts():
     assert writers_matched({**ready, 'subscribers_clock': ''}, expected)
 
 
-def test_start_when_connected_sends_the_unpause_again_when_its_reply_is_lost(monkeypatch):
+@pytest.mark.parametrize('answered', [True, False])
+def test_start_when_connected_sends_the_unpause_again_when_its_reply_is_lost(
+        monkeypatch, capsys, answered):
     """rmw_fastrtps drops a reply when the server has not yet matched the
     client's reply reader; the sim has still run the request. Here a stand-in
     sim takes the first ~/pause(false) and never answers it, and answers the
-    second: the rig must not give up on the first."""
+    second: the rig must not give up on the first. A sim that never answers
+    fails the start, and says so."""
     import threading
 
     import rclpy
@@ -138,17 +141,22 @@ def test_start_when_connected_sends_the_unpause_again_when_its_reply_is_lost(mon
                     time.sleep(0.01)
                     continue
                 taken.append((time.monotonic(), request.data))
-                if len(taken) > 1:  # the first one's reply is "lost"
+                if answered and len(taken) > 1:  # the first one's reply is "lost"
                     pause.send_response(SetBool.Response(success=True), header)
         server = threading.Thread(target=serve, daemon=True)
         server.start()
         node = rclpy.create_node('rig_under_test', context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
-        assert rig.start_when_connected(node, executor, {}, [], SetBool, timeout=20.0)
-        assert [data for _, data in taken] == [False, False]
-        # Resent after the wait, not at once (less the stand-in's 10 ms polling).
-        assert taken[1][0] - taken[0][0] >= 0.5 - 0.02
+        started = rig.start_when_connected(node, executor, {}, [], SetBool,
+                                           timeout=20.0 if answered else 3.0)
+        if answered:
+            assert started and [data for _, data in taken] == [False, False]
+            # Resent after the wait, not at once (less the stand-in's 10 ms polling).
+            assert taken[1][0] - taken[0][0] >= 0.5 - 0.02
+        else:
+            assert not started and len(taken) >= 3 and not any(data for _, data in taken)
+            assert 'did not answer ~/pause(false)' in capsys.readouterr().err
     finally:
         stop.set()
         if server is not None:
