@@ -144,6 +144,16 @@ def fill_clock(msg: Clock, stamp: Time, values) -> None:
 STREAM_DEPTH = 200  # joint_states, reaction_wrench, /clock: see _configure
 
 
+def wakeup_problem(max_wakeup_rate: float, max_catch_up: float) -> str | None:
+    """Why the pair cannot run (None: it can): a wake-up may integrate only
+    max_catch_up s worth of steps, so a period as long would throttle every
+    one and sim time would fall behind for good."""
+    if 1.0 / max_wakeup_rate >= max_catch_up:
+        return (f'1 / max_wakeup_rate = {1.0 / max_wakeup_rate:g} s must be shorter than '
+                f'max_catch_up = {max_catch_up:g} s, or every wake-up would be throttled')
+    return None
+
+
 def locked(method):
     """Run `method` holding the node's lock: the wake-up thread integrates
     and publishes while the executor runs the commands, services, parameter
@@ -180,6 +190,9 @@ class SimRig(Entities):
                               f'= {rate} Hz (states are published on whole steps)')
         self.integration_rate = rate
         self.steps_per_publish = rate // publish_rate
+        problem = wakeup_problem(get('max_wakeup_rate'), get('max_catch_up'))
+        if problem:
+            raise ConfigError(problem)
         granted, self.scheduling = use_realtime_priority(get('realtime_priority'))
         if not granted:
             self.get_logger().warning(f'realtime_priority: {self.scheduling}')
@@ -206,9 +219,9 @@ class SimRig(Entities):
         # not acknowledged yet: with depth 10 a recorder whose process the OS
         # stalled for over 10 ms lost samples (seen in the soak under load);
         # a KEEP_LAST writer never blocks on a slow reader either way. Not
-        # more: Fast DDS then blocks a write for 1.5-2.4 ms about every
-        # 0.76 x depth samples (measured with 1000: an overrun every 0.76 s
-        # at 1 kHz; with 200, none in 20 s).
+        # more: with 1000, Fast DDS blocked a write for 1.5-2.4 ms about
+        # every 760 samples of a stream (an overrun every 0.76 s at 1 kHz);
+        # with 200 no overrun in 20 s.
         stream = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         self.joint_pub = self._publisher(JointState, 'joint_states', stream)
         self.wrench_pub = self._publisher(WrenchStamped, 'reaction_wrench', stream)
@@ -226,7 +239,7 @@ class SimRig(Entities):
         self._own(self.create_service(SetBool, '~/pause', self._on_pause))
         self._own(self.create_service(Trigger, '~/step', self._on_step))
 
-        # Published as patched CDR bytes: this runs up to 1 kHz, and rclpy's
+        # Published as patched CDR bytes: this runs at up to max_wakeup_rate, and rclpy's
         # message conversion was half the cost of a publish (cdr_template.py).
         self.joint_cdr = CdrTemplate(JointState, fill_joint_state, 9)
         self.wrench_cdr = CdrTemplate(WrenchStamped, fill_reaction_wrench, 2)
@@ -337,6 +350,14 @@ class SimRig(Entities):
             limits = {c.name: c.value for c in changes if c.name in LIMIT_NAMES}
             if limits:
                 Limits(**{**vars(self.emulator.limits), **limits})
+            pacing = {c.name: c.value for c in changes
+                      if c.name in ('max_wakeup_rate', 'max_catch_up')}
+            if pacing:
+                reason = wakeup_problem(pacing.get('max_wakeup_rate',
+                                                   self._value('max_wakeup_rate')),
+                                        pacing.get('max_catch_up', self._value('max_catch_up')))
+                if reason:
+                    raise ValueError(reason)
             for change in changes:
                 if change.name in FAULT_NAMES:
                     reason = Faults.problem(FAULT_NAMES[change.name], change.value)

@@ -112,8 +112,9 @@ def call_service(client, request, timeout: float = TIMEOUT, idempotent: bool = F
     A server acts on a request even when its reply never arrives: rmw_fastrtps
     drops the reply if the server has not matched the client's reply reader
     within 100 ms of the request (rclpy logs "failed to send response
-    (timeout)"). A fresh client on a loaded machine can hit that, and the
-    first call on each client here is a fresh client's. So a request that
+    (timeout)"). A client's first call to a server just started can hit that
+    on a loaded machine, however long the client has been used with an
+    earlier server. So a request that
     does nothing more when sent twice (pause, parameters, a refusal) goes
     again every RESEND_AFTER s without an answer; any other waits out
     `timeout`."""
@@ -122,17 +123,19 @@ def call_service(client, request, timeout: float = TIMEOUT, idempotent: bool = F
     deadline = time.monotonic() + timeout
     while True:
         future = client.call_async(request)
-        seconds = min(RESEND_AFTER if idempotent else timeout, deadline - time.monotonic())
+        seconds = max(0.0, min(RESEND_AFTER if idempotent else timeout,
+                               deadline - time.monotonic()))
         if spin is not None:
-            spin(future, max(seconds, 0.0))
+            spin(future, seconds)
         else:
             done = threading.Event()
             future.add_done_callback(lambda _: done.set())
-            done.wait(max(seconds, 0.0))
+            done.wait(seconds)
         if future.done():
             return future.result()
         client.remove_pending_request(future)
-        if time.monotonic() >= deadline:
+        # Sent once only, however early a spin returned.
+        if not idempotent or time.monotonic() >= deadline:
             raise AssertionError(f'{client.srv_name}: no response within {timeout} s')
 
 

@@ -178,9 +178,9 @@ class Probe:
                 raise AssertionError(f'timed out after {timeout:g} s waiting for {what}\n{logs}')
             self.executor.spin_once(timeout_sec=0.02)
 
-    def call(self, srv_type, name: str, request, processes=(), idempotent: bool = True):
-        # One client per service, kept: a fresh client's first reply can be
-        # lost (call_service), a used one's is not.
+    def call(self, srv_type, name: str, request, processes=(), idempotent: bool = False):
+        # One client per service, kept. Only `idempotent` requests are resent
+        # when their reply is lost (call_service).
         client = self.clients.get(name)
         if client is None:
             client = self.clients[name] = self.node.create_client(srv_type, name)
@@ -192,7 +192,7 @@ class Probe:
         request = SetParameters.Request(parameters=[Parameter(name, value=value)
                                                     .to_parameter_msg()])
         return self.call(SetParameters, '/blade_monitor/set_parameters', request,
-                         processes).results[0]
+                         processes, idempotent=True).results[0]
 
     # -- reading -------------------------------------------------------------
     def last(self, name: str):
@@ -266,7 +266,8 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         assert_alone_on_the_domain(probe)
 
         # -- run: OK, then WARN, then ERROR, and the interlock latches
-        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both).success
+        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both,
+                          idempotent=True).success
         run_start = time.monotonic()
         probe.wait_for(lambda: probe.last(POSITION)[0] == ERROR, 'position ERROR', TIMEOUT, both)
         run = probe.diags_since(run_start)
@@ -327,8 +328,7 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         assert 'bead position ERROR' in response.message
 
         # -- reset the sim: the bead is back inside, still braked; then ~/reset releases
-        assert probe.call(Trigger, '/blade_sim/reset', Trigger.Request(), both,
-                          idempotent=False).success
+        assert probe.call(Trigger, '/blade_sim/reset', Trigger.Request(), both).success
         probe.wait_for(lambda: [j for j in since_reset(probe.joints) if j[2] == 0.0],
                        'the shaft braked to rest after the sim reset', TIMEOUT, both)
         probe.wait_for(lambda: probe.last(POSITION)[0] == OK and probe.last(FORECAST)[2].get(
@@ -397,7 +397,7 @@ def test_parameters_descriptors_and_initial_safe(probe, tmp_path):
         request = DescribeParameters.Request(names=['ry_limit', 'interlock', 'half_length'])
         ry_limit, interlock, half_length = probe.call(
             DescribeParameters, '/blade_monitor/describe_parameters', request,
-            (monitor,)).descriptors
+            (monitor,), idempotent=True).descriptors
         assert 'N' in ry_limit.description and ry_limit.floating_point_range
         assert 'brake' in interlock.additional_constraints
         assert half_length.read_only and 'm' in half_length.description

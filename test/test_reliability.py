@@ -63,18 +63,18 @@ class RigProbe(Probe):
         self.omega_pub = self.node.create_publisher(Float64, '/omega_cmd', reliable)
         self.clients: dict = {}
 
-    def call(self, srv_type, name: str, request, timeout: float = TIMEOUT):
+    def call(self, srv_type, name: str, request, timeout: float = TIMEOUT,
+             idempotent: bool = False):
         client = self.clients.get(name)
         if client is None:
             client = self.clients[name] = self.node.create_client(srv_type, name)
-        # Both services called here (set_parameters, the monitor's ~/reset) do
-        # nothing more when sent twice.
-        return call_service(client, request, timeout, idempotent=True)
+        return call_service(client, request, timeout, idempotent)
 
     def set_parameters(self, node: str, **values) -> None:
         request = SetParameters.Request(parameters=[
             Parameter(name, value=value).to_parameter_msg() for name, value in values.items()])
-        results = self.call(SetParameters, f'/{node}/set_parameters', request).results
+        results = self.call(SetParameters, f'/{node}/set_parameters', request,
+                            idempotent=True).results
         for name, result in zip(values, results):
             assert result.successful, (name, result.reason)
 

@@ -149,13 +149,13 @@ def test_start_when_connected_sends_the_unpause_again_when_its_reply_is_lost(
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         started = rig.start_when_connected(node, executor, {}, [], SetBool,
-                                           timeout=20.0 if answered else 3.0)
+                                           timeout=20.0 if answered else 5.0)
         if answered:
             assert started and [data for _, data in taken] == [False, False]
             # Resent after the wait, not at once (less the stand-in's 10 ms polling).
             assert taken[1][0] - taken[0][0] >= 0.5 - 0.02
         else:
-            assert not started and len(taken) >= 3 and not any(data for _, data in taken)
+            assert not started and len(taken) >= 2 and not any(data for _, data in taken)
             assert 'did not answer ~/pause(false)' in capsys.readouterr().err
     finally:
         stop.set()

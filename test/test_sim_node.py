@@ -771,6 +771,8 @@ REFUSED_PARAMETERS = [
     ('publish_rate', 50, None, 'read-only'),
     ('real_time_factor', 0.0, None, 'out of range'),
     ('max_wakeup_rate', 0.0, None, 'out of range'),
+    ('max_wakeup_rate', 5.0, None, 'max_catch_up'),  # a 0.2 s period, 0.1 s of catch-up
+    ('max_catch_up', 0.001, None, 'max_wakeup_rate'),  # 1 ms, as long as a 1 kHz period
     ('end_stop', 'sticky', None, 'end_stop'),
     ('max_angular_accel', -math.inf, Parameter.Type.DOUBLE, 'out of range'),
 ]
@@ -824,7 +826,7 @@ def test_live_parameter_changes_apply_from_the_next_step(rig):
 
 def test_a_lower_max_wakeup_rate_publishes_every_sample_in_bursts(rig):
     """The RTF 5 sim has a sample due every 2 ms of wall time; at 50 wake-ups
-    per second it publishes four per wake-up, and still every one, each with
+    per second it publishes ten per wake-up, and still every one, each with
     its own stamp, on the closed form."""
     assert rig.set_parameter('max_wakeup_rate', 50.0).successful
     marks = rig.restart()
@@ -1154,6 +1156,7 @@ def test_bad_configurations_refuse_to_start_naming_the_problem(sims, tmp_path):
     sims.stop()  # none of these may meet a running sim
     cases = {
         'indivisible': (None, ['-p', 'publish_rate:=300'], ['publish_rate = 300', 'divide']),
+        'throttled': (None, ['-p', 'max_wakeup_rate:=5.0'], ['max_wakeup_rate', 'max_catch_up']),
         'unknown_key': ('/**:\n  ros__parameters:\n    k2: 9.0\nblade_sim:\n'
                         '  ros__parameters:\n    publish_rat: 50\n', [], ['publish_rat']),
         'wrong_type': ('/**:\n  ros__parameters:\n    k2: stiff\n', [], ['k2', 'wrong type']),
