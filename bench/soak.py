@@ -158,8 +158,8 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
     result['work_overruns'] = int(last_sim_status.get('work_overruns', -1))
     # The sim wakes once a publish period of wall time, at most max_wakeup_rate
     # (sim_node; the soak runs the package's defaults).
-    from blade_osc.scenarios import config_dir, read_ros_parameters
-    max_wakeup_rate = read_ros_parameters(config_dir() / 'rig.yaml')['max_wakeup_rate']
+    from blade_osc.sim_node import package_defaults
+    max_wakeup_rate = package_defaults()['max_wakeup_rate']
     wakeup_rate = min(PUBLISH_RATE * real_time_factor, max_wakeup_rate)
     wakeups = wakeup_rate * duration / real_time_factor
     result['overrun_fraction'] = result['overruns'] / wakeups
