@@ -167,7 +167,8 @@ class Probe:
         node = self.node
         self.brake_pub = node.create_publisher(Float64, '/brake_torque', reliable)
         self.omega_pub = node.create_publisher(Float64, '/omega_cmd', reliable)
-        # ~/reset and ~/step do more when sent twice, so they are never resent.
+        # ~/reset and ~/step do more when sent twice, so they are not resent
+        # (but restart's ~/reset, paused).
         self.clients = {
             'reset': node.create_client(Trigger, '/blade_sim/reset'),
             'pause': node.create_client(SetBool, '/blade_sim/pause'),
@@ -314,9 +315,11 @@ class Probe:
         assert not problems, '\n'.join(problems[:10])
 
     # -- acting -------------------------------------------------------------
-    def call(self, service: str, request, timeout: float = TIMEOUT):
-        return call_service(self.clients[service], request, timeout,
-                            idempotent=service in self.IDEMPOTENT)
+    def call(self, service: str, request, timeout: float = TIMEOUT,
+             idempotent: bool | None = None):
+        if idempotent is None:
+            idempotent = service in self.IDEMPOTENT
+        return call_service(self.clients[service], request, timeout, idempotent=idempotent)
 
 
 def wait_until(predicate, what: str, timeout: float = TIMEOUT, alive=None, probe=None):
@@ -379,12 +382,12 @@ class Rig:
         return self.probe.mark()[self.joint_topic]
 
     # services
-    def call(self, service: str, request):
+    def call(self, service: str, request, idempotent: bool | None = None):
         self.calls += 1
-        return self.probe.call(service, request)
+        return self.probe.call(service, request, idempotent=idempotent)
 
-    def reset(self):
-        response = self.call('reset', Trigger.Request())
+    def reset(self, idempotent: bool | None = None):
+        response = self.call('reset', Trigger.Request(), idempotent)
         assert response.success, response.message
         return response
 
@@ -427,13 +430,16 @@ class Rig:
         """Pause, reset (t = 0, the initial state, the brake law), resume; the
         marks from before the reset, for `since_reset`. The reset is repeated
         until its t = 0 sample arrives: right after start-up the sim may not
-        have matched this process's subscriptions yet."""
+        have matched this process's subscriptions yet. It is the first call
+        of the reset client to a new sim, whose reply can be lost
+        (call_service); paused, a second reset does nothing the first did
+        not (the run starts from the last t = 0 sample), so it is resent."""
         self.pause(True)
         topic = self.joint_topic
         deadline = time.monotonic() + STARTUP_TIMEOUT
         while True:
             marks = self.probe.mark()
-            self.reset()
+            self.reset(idempotent=True)
             retry = min(time.monotonic() + 2.0, deadline)
             while self.probe.joint_zero(topic) < marks[topic] and time.monotonic() < retry:
                 self.process.assert_alive()
