@@ -182,6 +182,22 @@ def use_realtime_priority(priority: int) -> tuple[bool, str]:
     return True, f'SCHED_FIFO {priority}'
 
 
+PR_SET_TIMERSLACK = 29  # <linux/prctl.h>
+
+
+def tighten_timer_slack() -> bool:
+    """Let the calling thread's sleeps end at their deadlines. Linux lets the
+    timers of a SCHED_OTHER thread fire up to its timer slack late (50 us by
+    default), to batch wake-ups; on this VM a 1 kHz sleep loop's median
+    wake-up went from ~95 to ~45 us late with a slack of 1 ns (SCHED_FIFO
+    threads have none anyway). True if it took."""
+    import ctypes
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):  # not Linux
+        return False
+
+
 class WakeupThread:
     """Calls `callback()` in a thread of its own at absolute deadlines
     `period_s` apart on the steady clock, skipping the deadlines that have
@@ -222,6 +238,7 @@ class WakeupThread:
             self._thread.join()
 
     def _run(self) -> None:
+        tighten_timer_slack()  # every wake-up is due at a deadline, not "about then"
         while not self._stopping.is_set():
             deadline = self.next_call_ns
             remaining = deadline - time.monotonic_ns()

@@ -2,12 +2,14 @@
 deadlines, never before one, skipping the ones that passed, under the lock,
 and none after stop(). Properties of the schedule, not timings: how late a
 wake-up is belongs to the benchmark."""
+import ctypes
 import threading
 import time
 
 from blade_osc.node_runtime import WakeupThread
 
 PERIOD_NS = 5_000_000
+PR_GET_TIMERSLACK = 30  # <linux/prctl.h>
 
 
 def run_thread(calls: int, slow_call: int | None = None):
@@ -36,6 +38,24 @@ def test_calls_fall_on_the_grid_never_early_and_under_the_lock():
     assert all(b > a for a, b in zip(deadlines, deadlines[1:]))
     assert all(called >= deadline for deadline, called, _ in seen)
     assert all(held for _, _, held in seen)
+
+
+def test_the_wakeup_thread_sleeps_with_no_timer_slack_and_leaves_others_alone():
+    # PR_GET_TIMERSLACK returns the calling thread's slack, ns. Only the loop's
+    # thread is tightened: Linux's default 50 us stays on every other one.
+    libc = ctypes.CDLL(None)
+    before = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    lock, slack, done = threading.Lock(), [], threading.Event()
+
+    def callback():
+        slack.append(libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0))
+        done.set()
+    thread = WakeupThread(PERIOD_NS * 1e-9, callback, lock, 'test wake-ups')
+    thread.start()
+    assert done.wait(10.0)
+    thread.stop()
+    assert slack[0] == 1
+    assert before > 1 and libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0) == before
 
 
 def test_deadlines_that_passed_during_a_long_call_are_skipped():
