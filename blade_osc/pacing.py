@@ -4,7 +4,7 @@ Sim time is step_count * dt. The schedule maps steady-clock time to a target
 step count through an anchor (wall time, step) set at start, resume and
 reset, and the real-time factor. A late wake-up integrates every missed step,
 up to `max_catch_up` per wake-up, so sim time never drifts from the schedule
-and never skips a step; late wake-ups are counted as overruns.
+and never skips a step; wake-ups that miss their slot are counted as overruns.
 
 It also keeps the distributions of the periods between wake-ups and of
 each wake-up's work (the periodicity and execution-time statistics a
@@ -47,14 +47,16 @@ class DurationHistogram:
 
 
 class Pacer:
-    def __init__(self, dt: float, real_time_factor: float, steps_per_wakeup: int,
+    def __init__(self, dt: float, real_time_factor: float, period: float,
                  max_catch_up: int):
         self.dt_ns = dt * 1e9
         self.real_time_factor = real_time_factor
-        self.steps_per_wakeup = steps_per_wakeup
+        self.period_ns = period * 1e9  # of the wake-ups, wall time
         self.max_catch_up = max_catch_up
-        # Wake-ups that found a whole extra period of steps due (a missed
-        # slot, whoever was late: the OS, the host or this process).
+        # Wake-ups that ended a whole period or more after their deadline,
+        # whoever delayed them (the OS, the host or this process): the next
+        # slot is missed and its steps are caught up at the one after
+        # (bench/timer_floor.py counts its missed slots alike).
         self.overruns = 0
         # Wake-ups whose own work (integrating and publishing) took longer
         # than the wall time its steps stand for: the rig cannot keep this rate.
@@ -66,14 +68,19 @@ class Pacer:
         self.work = DurationHistogram()  # of the wake-ups that had steps due
         self._last_wakeup_ns = None
 
-    def work_done(self, started_ns: int, ended_ns: int, steps: int) -> None:
+    def work_done(self, started_ns: int, ended_ns: int, steps: int, deadline_ns: int) -> None:
         """Record a wake-up's work on `steps` steps, and count it if it took
         longer than the wall time they stand for (a catch-up of several
-        periods may take as long)."""
+        periods may take as long), or ended a period past `deadline_ns`, the
+        deadline it was woken for. (In time, not in steps due: where a
+        period is not a whole number of steps, punctual wake-ups find one
+        step more or less in turn.)"""
         if steps > 0:
             self.work.add(ended_ns - started_ns)
             if ended_ns - started_ns > steps * self.dt_ns / self.real_time_factor:
                 self.work_overruns += 1
+        if ended_ns - deadline_ns >= self.period_ns:
+            self.overruns += 1
 
     def start(self, now_ns: int, step_count: int) -> None:
         self.anchor_ns, self.anchor_step = now_ns, step_count
@@ -97,8 +104,6 @@ class Pacer:
 
     def steps_due(self, now_ns: int, step_count: int) -> int:
         due = self.target(now_ns) - step_count
-        if due >= 2 * self.steps_per_wakeup:
-            self.overruns += 1
         if due > self.max_catch_up:
             self.throttled += 1
             return self.max_catch_up

@@ -144,16 +144,6 @@ def fill_clock(msg: Clock, stamp: Time, values) -> None:
 STREAM_DEPTH = 200  # joint_states, reaction_wrench, /clock: see _configure
 
 
-def wakeup_problem(max_wakeup_rate: float, max_catch_up: float) -> str | None:
-    """Why the pair cannot run (None: it can): a wake-up may integrate only
-    max_catch_up s worth of steps, so a period as long would throttle every
-    one and sim time would fall behind for good."""
-    if 1.0 / max_wakeup_rate >= max_catch_up:
-        return (f'1 / max_wakeup_rate = {1.0 / max_wakeup_rate:g} s must be shorter than '
-                f'max_catch_up = {max_catch_up:g} s, or every wake-up would be throttled')
-    return None
-
-
 def locked(method):
     """Run `method` holding the node's lock: the wake-up thread integrates
     and publishes while the executor runs the commands, services, parameter
@@ -190,9 +180,6 @@ class SimRig(Entities):
                               f'= {rate} Hz (states are published on whole steps)')
         self.integration_rate = rate
         self.steps_per_publish = rate // publish_rate
-        problem = wakeup_problem(get('max_wakeup_rate'), get('max_catch_up'))
-        if problem:
-            raise ConfigError(problem)
         granted, self.scheduling = use_realtime_priority(get('realtime_priority'))
         if not granted:
             self.get_logger().warning(f'realtime_priority: {self.scheduling}')
@@ -207,8 +194,8 @@ class SimRig(Entities):
         self.faults = Faults(**{key: get(name) for name, key in FAULT_NAMES.items()},
                              seed=get('fault_seed'))
         self._timeout_logged = 0
-        # steps_per_wakeup and max_catch_up are set by _wakeup_period() on activation.
-        self.pacer = Pacer(dt, get('real_time_factor'), 1, 1)
+        # The period and max_catch_up are set by _wakeup_period() on activation.
+        self.pacer = Pacer(dt, get('real_time_factor'), dt, 1)
         self.paused = get('start_paused')
         self.halt_reason = None
         self._last_level = None
@@ -321,11 +308,15 @@ class SimRig(Entities):
         factor = self.pacer.real_time_factor
         period = max(self.steps_per_publish / (self.integration_rate * factor),
                      1.0 / self._value('max_wakeup_rate'))
-        self.pacer.steps_per_wakeup = max(1, round(period * factor * self.integration_rate))
+        self.pacer.period_ns = period * 1e9
         # In wall time, so that a fast real_time_factor does not turn an
-        # ordinary few-ms hiccup into throttling.
-        self.pacer.max_catch_up = max(1, round(self._value('max_catch_up') * factor
-                                               * self.integration_rate))
+        # ordinary few-ms hiccup into throttling; and never less than two
+        # wake-ups' steps, or a period longer than max_catch_up (a low
+        # publish_rate or real_time_factor, a low max_wakeup_rate) would
+        # throttle every wake-up and sim time would fall behind for good.
+        self.pacer.max_catch_up = max(
+            round(self._value('max_catch_up') * factor * self.integration_rate),
+            2 * math.ceil(period * factor * self.integration_rate - 1e-9))
         return period
 
     # -- parameters -------------------------------------------------------
@@ -350,14 +341,6 @@ class SimRig(Entities):
             limits = {c.name: c.value for c in changes if c.name in LIMIT_NAMES}
             if limits:
                 Limits(**{**vars(self.emulator.limits), **limits})
-            pacing = {c.name: c.value for c in changes
-                      if c.name in ('max_wakeup_rate', 'max_catch_up')}
-            if pacing:
-                reason = wakeup_problem(pacing.get('max_wakeup_rate',
-                                                   self._value('max_wakeup_rate')),
-                                        pacing.get('max_catch_up', self._value('max_catch_up')))
-                if reason:
-                    raise ValueError(reason)
             for change in changes:
                 if change.name in FAULT_NAMES:
                     reason = Faults.problem(FAULT_NAMES[change.name], change.value)
@@ -434,7 +417,9 @@ class SimRig(Entities):
             self.get_logger().error(traceback.format_exc())
             self._halt(f'internal error in a wake-up: {error!r}')
             return
-        self.pacer.work_done(started, time.monotonic_ns(), self.emulator.step_count - steps_before)
+        # next_call_ns is the deadline of this call until the call returns.
+        self.pacer.work_done(started, time.monotonic_ns(), self.emulator.step_count - steps_before,
+                             self.wakeups.next_call_ns)
 
     def _integrate_and_publish(self, now: int) -> None:
         emulator = self.emulator

@@ -316,7 +316,7 @@ MS = 1_000_000  # ns
 
 
 def test_pacer_follows_the_schedule():
-    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=10, max_catch_up=100)
+    pacer = Pacer(1e-3, 1.0, period=0.01, max_catch_up=100)
     t0 = 1_234_567_890_123
     pacer.start(t0, 0)
     count = 0
@@ -324,33 +324,36 @@ def test_pacer_follows_the_schedule():
         due = pacer.steps_due(t0 + k * 10 * MS, count)
         assert due == 10
         count += due
+        pacer.work_done(t0 + k * 10 * MS, t0 + k * 10 * MS + MS, due, t0 + k * 10 * MS)
     assert count == pacer.target(t0 + 1000 * MS) == 1000
-    assert pacer.overruns == pacer.throttled == 0
+    assert pacer.overruns == pacer.throttled == pacer.work_overruns == 0
     # a wake-up in the middle of a step only counts the whole steps
     assert pacer.steps_due(t0 + 1000 * MS + MS // 2, count) == 0
     assert pacer.steps_due(t0 + 1001 * MS, count) == 1
 
 
 def test_pacer_real_time_factor_scales_the_schedule():
-    pacer = Pacer(1e-3, 2.5, steps_per_wakeup=25, max_catch_up=1000)
+    pacer = Pacer(1e-3, 2.5, period=0.01, max_catch_up=1000)
     pacer.start(0, 500)
     assert pacer.target(10 * MS) == 525
-    assert pacer.steps_due(100 * MS, 500) == 250 and pacer.overruns == 1
+    assert pacer.steps_due(100 * MS, 500) == 250
 
 
 def test_pacer_catches_up_after_a_late_wakeup():
-    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=10, max_catch_up=100)
+    pacer = Pacer(1e-3, 1.0, period=0.01, max_catch_up=100)
     pacer.start(0, 0)
     count = pacer.steps_due(10 * MS, 0)
-    due = pacer.steps_due(65 * MS, count)  # 45 ms late
-    assert due == 55 and pacer.overruns == 1 and pacer.throttled == 0
+    due = pacer.steps_due(65 * MS, count)  # 45 ms late for its 20 ms deadline
+    assert due == 55 and pacer.throttled == 0
+    pacer.work_done(65 * MS, 66 * MS, due, 20 * MS)
+    assert pacer.overruns == 1 and pacer.work_overruns == 0
     count += due
     assert count == pacer.target(65 * MS)
     assert pacer.lag(65 * MS, count) == 0.0
 
 
 def test_pacer_catch_up_is_bounded_but_never_skips():
-    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=10, max_catch_up=100)
+    pacer = Pacer(1e-3, 1.0, period=0.01, max_catch_up=100)
     pacer.start(0, 0)
     count = 0
     now = 0
@@ -371,29 +374,24 @@ def test_pacer_catch_up_is_bounded_but_never_skips():
 
 def test_pacer_jittered_wakeups_sum_to_target():
     rng = random.Random(3)
-    pacer = Pacer(2e-3, 1.0, steps_per_wakeup=5, max_catch_up=40)
+    pacer = Pacer(2e-3, 1.0, period=0.01, max_catch_up=40)
     pacer.start(17, 0)
-    now, count, overruns, throttled = 17, 0, 0, 0
+    now, count, throttled = 17, 0, 0
     for _ in range(2000):
         now += rng.choice([10 * MS, 10 * MS, 9 * MS, 11 * MS + 3, 37 * MS, 120 * MS])
-        backlog = pacer.target(now) - count
-        overruns += backlog >= 10  # a whole extra period due
-        throttled += backlog > 40
+        throttled += pacer.target(now) - count > 40
         count += pacer.steps_due(now, count)
     for _ in range(100):  # a quiet tail to pay off any backlog
         now += 10 * MS
-        backlog = pacer.target(now) - count
-        overruns += backlog >= 10  # a whole extra period due
-        throttled += backlog > 40
+        throttled += pacer.target(now) - count > 40
         count += pacer.steps_due(now, count)
     assert count == pacer.target(now) == (now - 17) // (2 * MS)
-    assert (pacer.overruns, pacer.throttled) == (overruns, throttled)
-    assert overruns > 0 and throttled > 0
+    assert pacer.throttled == throttled > 0
 
 
 @pytest.mark.parametrize('factor', [0.5, 4.0, 1.0])
 def test_a_new_real_time_factor_reanchors_without_a_jump(factor):
-    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=10, max_catch_up=1000)
+    pacer = Pacer(1e-3, 1.0, period=0.01, max_catch_up=1000)
     pacer.start(0, 0)
     now = 123 * MS + 456_789  # between two steps
     count = pacer.target(now)
@@ -405,35 +403,58 @@ def test_a_new_real_time_factor_reanchors_without_a_jump(factor):
     later = now + 200 * MS
     assert pacer.target(later) == count + int(200 * factor)
     # wake-ups every 10 ms after the switch get 10 * factor steps each
-    # (overruns: a whole extra steps_per_wakeup due; the node scales its timer with the factor)
-    expected_overruns = 0
     for k in range(1, 21):
         due = pacer.steps_due(now + k * 10 * MS, count)
         assert due == int(10 * k * factor) - int(10 * (k - 1) * factor)
-        expected_overruns += due >= 20
         count += due
-    assert pacer.overruns == expected_overruns
 
 
 def test_work_overruns_count_wakeups_whose_work_outlasts_the_period():
     # 10 steps of 1 ms per wake-up at RTF 2: a 5 ms wake-up period of wall time.
-    pacer = Pacer(1e-3, 2.0, steps_per_wakeup=10, max_catch_up=1000)
+    pacer = Pacer(1e-3, 2.0, period=0.005, max_catch_up=1000)
     pacer.start(0, 0)
-    pacer.work_done(0, 5 * MS, 10)  # exactly the wall time of its steps: kept up
-    assert pacer.work_overruns == 0
-    pacer.work_done(10 * MS, 15 * MS + 1, 10)
-    assert pacer.work_overruns == 1
-    # A late start (a whole period late) is an overrun, not a work overrun, and
+    pacer.work_done(0, 5 * MS - 1, 10, 0)  # within its steps' wall time and its period
+    assert pacer.work_overruns == pacer.overruns == 0
+    # Exactly its steps' wall time: kept up; but it ends on the next deadline,
+    # which WakeupThread then skips (late // period = 1): an overrun.
+    pacer.work_done(5 * MS, 10 * MS, 10, 5 * MS)
+    assert pacer.work_overruns == 0 and pacer.overruns == 1
+    pacer.work_done(10 * MS, 15 * MS + 1, 10, 10 * MS)  # longer: both
+    assert pacer.work_overruns == 1 and pacer.overruns == 2
+    # A late start (a whole period late) is an overrun, not a work overrun:
     # catching up its 20 steps in 6 ms is within their 10 ms of wall time.
-    assert pacer.steps_due(10 * MS, 0) == 20 and pacer.overruns == 1
-    pacer.work_done(10 * MS, 16 * MS, 20)
-    assert pacer.work_overruns == 1
-    pacer.work_done(20 * MS, 30 * MS, 0)  # nothing was due
-    assert pacer.work_overruns == 1
+    assert pacer.steps_due(25 * MS, 30) == 20
+    pacer.work_done(25 * MS, 31 * MS, 20, 20 * MS)
+    assert pacer.work_overruns == 1 and pacer.overruns == 3
+    pacer.work_done(35 * MS, 45 * MS, 0, 35 * MS)  # nothing was due: no work sample
+    assert pacer.work_overruns == 1 and pacer.work.total == 4
+
+
+def test_overruns_are_missed_slots_in_time_whatever_the_steps_per_period():
+    """At RTF 1.4 a 1 ms wake-up period holds 1.4 steps: punctual wake-ups
+    find 1 and 2 steps in turn, which no count of steps due can tell from a
+    wake-up a period late. None of them is an overrun; one that ends a whole
+    period past its deadline is, and sim time stays on the schedule."""
+    rng = random.Random(5)
+    pacer = Pacer(1e-3, 1.4, period=0.001, max_catch_up=1000)
+    pacer.start(0, 0)
+    count, dues = 0, set()
+    for k in range(1, 1001):
+        deadline = k * MS
+        woke = deadline + rng.randrange(0, 300_000)  # up to 0.3 ms late
+        due = pacer.steps_due(woke, count)
+        dues.add(due)
+        count += due
+        pacer.work_done(woke, woke + 100_000, due, deadline)
+    assert dues == {1, 2} and pacer.overruns == 0 and pacer.work_overruns == 0
+    assert count == pacer.target(woke)  # every step due, none skipped
+    late = pacer.steps_due(1002 * MS + 10_000, count)  # woken for 1001 ms, 1.01 periods late
+    pacer.work_done(1002 * MS + 10_000, 1002 * MS + 50_000, late, 1001 * MS)
+    assert pacer.overruns == 1 and count + late == pacer.target(1002 * MS + 10_000)
 
 
 def test_pacer_periodicity_statistics_in_10_us_bins():
-    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=1, max_catch_up=100)
+    pacer = Pacer(1e-3, 1.0, period=0.001, max_catch_up=100)
     pacer.start(0, 0)
     assert pacer.periods.percentile(99) is None
     now = 0
@@ -455,12 +476,12 @@ def test_pacer_periodicity_statistics_in_10_us_bins():
 
 
 def test_pacer_work_statistics_count_wakeups_with_steps_only():
-    pacer = Pacer(1e-3, 1.0, steps_per_wakeup=1, max_catch_up=100)
+    pacer = Pacer(1e-3, 1.0, period=0.001, max_catch_up=100)
     pacer.start(0, 0)
     for k in range(99):
-        pacer.work_done(k * MS, k * MS + 150_000, 1)  # 0.15 ms of work
-    pacer.work_done(100 * MS, 100 * MS + 3 * MS, 3)  # a catch-up of 3 steps in 3 ms
-    pacer.work_done(200 * MS, 200 * MS + 50 * MS, 0)  # nothing due: not a work sample
+        pacer.work_done(k * MS, k * MS + 150_000, 1, k * MS)  # 0.15 ms of work
+    pacer.work_done(100 * MS, 100 * MS + 3 * MS, 3, 98 * MS)  # a catch-up of 3 steps in 3 ms
+    pacer.work_done(200 * MS, 200 * MS + 50 * MS, 0, 200 * MS)  # nothing due: no work sample
     assert pacer.work.total == 100 and pacer.work_overruns == 0
     assert pacer.work.percentile(50) == pytest.approx(0.16e-3, abs=1e-12)
     assert pacer.work.percentile(100) == pytest.approx(3.01e-3, abs=1e-12)

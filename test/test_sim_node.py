@@ -576,7 +576,7 @@ def rig(sims, probe):
     rig = start_transient_i(sims)
     rig.set_parameters(**RIG_I_SETTINGS)
     rig.pause(True)
-    rig.reset()
+    rig.reset(idempotent=True)  # paused: as in restart()
     yield rig
     rig.pause(True)  # nothing streams between the tests
     probe.assert_all_finite()
@@ -777,8 +777,6 @@ REFUSED_PARAMETERS = [
     ('publish_rate', 50, None, 'read-only'),
     ('real_time_factor', 0.0, None, 'out of range'),
     ('max_wakeup_rate', 0.0, None, 'out of range'),
-    ('max_wakeup_rate', 5.0, None, 'max_catch_up'),  # a 0.2 s period, 0.1 s of catch-up
-    ('max_catch_up', 0.001, None, 'max_wakeup_rate'),  # 1 ms, as long as a 1 kHz period
     ('end_stop', 'sticky', None, 'end_stop'),
     ('max_angular_accel', -math.inf, Parameter.Type.DOUBLE, 'out of range'),
 ]
@@ -830,21 +828,28 @@ def test_live_parameter_changes_apply_from_the_next_step(rig):
         'the test cannot tell the new coefficients from the old'
 
 
-def test_a_lower_max_wakeup_rate_publishes_every_sample_in_bursts(rig):
+@pytest.mark.parametrize('rate, t_end, period_ms', [(50.0, 4.0, 20.0), (5.0, 8.0, 200.0)])
+def test_a_lower_max_wakeup_rate_publishes_every_sample_in_bursts(rig, rate, t_end, period_ms):
     """The RTF 5 sim has a sample due every 2 ms of wall time; at 50 wake-ups
-    per second it publishes ten per wake-up, and still every one, each with
-    its own stamp, on the closed form."""
-    assert rig.set_parameter('max_wakeup_rate', 50.0).successful
+    per second it publishes ten per wake-up, at 5 a hundred, and still every
+    one, each with its own stamp, on the closed form. At 5 the period (0.2 s)
+    is longer than max_catch_up (0.1 s): the catch-up bound is then two
+    periods' steps, so no wake-up is throttled and sim time keeps pace."""
+    assert rig.set_parameter('max_wakeup_rate', rate).successful
     marks = rig.restart()
-    joints = rig.run_until(marks, 4.0)
+    joints = rig.run_until(marks, t_end)
+    at_reset = rig.latest_diag(lambda d: float(d.values['sim_time']) == 0.0, marks['diag'],
+                               "the reset's diagnostics")
     steps = [round(j.t * 100) for j in joints]  # publish_rate 100: one sample per 10 ms
     assert steps == list(range(steps[-1] + 1)), 'a sample is missing or repeated'
     assert_matches_closed_form(transient_i(), sample(joints, 20))
-    diag = rig.latest_diag(lambda d: float(d.values['sim_time']) >= 2.0
+    diag = rig.latest_diag(lambda d: float(d.values['sim_time']) >= t_end / 2
                            and d.values['wakeup_period_p50_ms'], marks['diag'],
                            'diagnostics with the wake-up periods')
-    # 20 ms (10 us bins, upper edges), where 1000 Hz would be the 2 ms of one sample.
-    assert 19.9 <= float(diag.values['wakeup_period_p50_ms']) <= 20.5, diag.values
+    # 10 us bins, upper edges; 1000 Hz would be the 2 ms of one sample.
+    assert period_ms - 0.1 <= float(diag.values['wakeup_period_p50_ms']) <= period_ms + 0.5, \
+        diag.values
+    assert diag.count('catch_up_throttled') == at_reset.count('catch_up_throttled'), diag.values
 
 
 def test_richer_model_parameters_run_the_richer_model(rig):
@@ -1162,7 +1167,6 @@ def test_bad_configurations_refuse_to_start_naming_the_problem(sims, tmp_path):
     sims.stop()  # none of these may meet a running sim
     cases = {
         'indivisible': (None, ['-p', 'publish_rate:=300'], ['publish_rate = 300', 'divide']),
-        'throttled': (None, ['-p', 'max_wakeup_rate:=5.0'], ['max_wakeup_rate', 'max_catch_up']),
         'unknown_key': ('/**:\n  ros__parameters:\n    k2: 9.0\nblade_sim:\n'
                         '  ros__parameters:\n    publish_rat: 50\n', [], ['publish_rat']),
         'wrong_type': ('/**:\n  ros__parameters:\n    k2: stiff\n', [], ['k2', 'wrong type']),
