@@ -9,6 +9,7 @@ DDS traffic on loopback.
 """
 from __future__ import annotations
 
+import ast
 import configparser
 import importlib.util
 import json
@@ -326,14 +327,35 @@ def test_package_xml_format_3():
         assert (root.findtext(tag) or '').strip(), f'package.xml lacks <{tag}>'
 
 
-def test_package_xml_exec_depends():
+# The rosdep keys of the Python libraries the package imports (a ROS package's
+# key is its own name); rosbags has none (package.xml says to pip install it).
+ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'mpmath': 'python3-mpmath',
+               'yaml': 'python3-yaml', 'matplotlib': 'python3-matplotlib'}
+NO_ROSDEP_KEY = {'rosbags'}
+
+
+def _imported_distributions() -> set:
+    """Top-level names of every non-stdlib module the installed code imports
+    (the package and its launch file), inside functions too."""
+    names = set()
+    for path in [*(REPO / PACKAGE).rglob('*.py'), *(REPO / 'launch').glob('*.py')]:
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names |= {alias.name.split('.')[0] for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names.add(node.module.split('.')[0])
+    return {name for name in names if name not in sys.stdlib_module_names and name != PACKAGE}
+
+
+def test_package_xml_exec_depends_cover_every_import():
     root = _package_xml()
     depends = {e.text.strip() for e in root.findall('exec_depend')}
     depends |= {e.text.strip() for e in root.findall('depend')}
-    required = {'rclpy', 'sensor_msgs', 'geometry_msgs', 'std_msgs', 'std_srvs',
-                'diagnostic_msgs', 'rosgraph_msgs', 'python3-numpy', 'python3-scipy',
-                'python3-mpmath'}
+    imported = _imported_distributions()
+    assert {'rclpy', 'sensor_msgs', 'numpy', 'launch_ros', 'rosbags'} <= imported  # the scan works
+    required = {ROSDEP_KEYS.get(name, name) for name in imported - NO_ROSDEP_KEY}
     assert required <= depends, f'missing exec_depend: {sorted(required - depends)}'
+    assert 'pip install rosbags' in (REPO / 'package.xml').read_text()  # its comment
 
 
 def test_package_xml_build_type():
