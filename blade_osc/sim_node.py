@@ -398,10 +398,11 @@ class SimRig(Entities):
         # Throttled, so a flood of bad commands cannot flood the log; the
         # count of every refusal is in the diagnostics.
         self._refusals_since_log += 1
-        self.get_logger().warning(
-            f'{reason} ({self._refusals_since_log} refused since the last such message, '
-            f'{self.emulator.counters()["commands_refused"]} in all)',
-            throttle_duration_sec=1.0)
+        if self.get_logger().warning(
+                f'{reason} ({self._refusals_since_log} refused since the last such message, '
+                f'{self.emulator.counters()["commands_refused"]} in all)',
+                throttle_duration_sec=1.0):
+            self._refusals_since_log = 0  # logged: count afresh up to the next one
 
     # -- the real-time loop ---------------------------------------------------
     def _on_wakeup(self) -> None:  # in the wake-up thread, holding the lock

@@ -25,14 +25,16 @@ def test_real_time_loop_and_timer_floor_measurements_run():
                        2.0, warmup=2.0, commands=True)
     assert sim['messages'] > 500  # ~2000 published in the window
     assert sim['wrenches'] > 500
-    assert sim['overruns'] >= 0 and sim['catch_up_throttled'] >= 0
+    # The counts came from the sim's diagnostics (run_loop leaves them out without any).
+    assert isinstance(sim['overruns'], int) and isinstance(sim['catch_up_throttled'], int)
     assert abs(sim['drift_ms']) < 1000.0 and sim['rss_mib']['peak'] > 0
     assert sim['command_latency_ms']['count'] >= 3  # commands every 0.2 s, each seen
     periods = sim['wakeup_period_ms']  # the sim's own, from its diagnostics
     # p99 is a bin's upper edge (10 us, 2 decimals), max the exact value (3 decimals)
     assert 0.5 < periods['p50'] <= periods['p99'] <= periods['max'] + 0.0105
     work = sim['wakeup_work_ms']  # each wake-up's own work (upper bin edges, exact max)
-    assert 0.01 <= work['p50'] <= work['p99'] <= work['max'] + 0.0105
+    assert work['p50'] <= work['p99'] <= work['max'] + 0.0105
+    assert 0.0 < work['p50'] < periods['p50']  # the median wake-up's work fits in its period
     # The bare floor shows each command in its next tick, as the sim does.
     bare = run.run_loop([sys.executable, str(run.HERE / 'bare_node.py'), 'events', 'cdr'],
                         2.0, warmup=2.0, commands=True)

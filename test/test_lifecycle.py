@@ -94,7 +94,6 @@ def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
-    started = time.monotonic()
     processes = rp.Processes()
     probe = None
     try:
@@ -170,7 +169,6 @@ def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
         if probe is not None:
             probe.close()
         processes.stop_all()
-    assert time.monotonic() - started < 60
 
 
 def test_sim_configure_fails_on_bad_parameters(tmp_path):

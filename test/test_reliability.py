@@ -350,7 +350,7 @@ def test_flood_and_a_saturated_core_keep_sim_time_exact(light_probe, processes, 
           f'{len(stamps)} samples, 0 gaps, overruns {status["overruns"]}, '
           f'lag {float(status["lag_s"]) * 1e3:.1f} ms, '
           f'commands accepted {status["commands_accepted"]}')
-    assert int(status['overruns']) >= 0 and 'catch_up_throttled' in status
+    assert status['overruns'].isdigit() and status['catch_up_throttled'].isdigit()
     # The sim's own measure of sim time behind its steady-clock schedule.
     assert float(status['lag_s']) < 0.5, 'sim time fell behind the steady clock'
     assert int(status['commands_accepted']) > 0

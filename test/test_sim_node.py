@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -27,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 import conftest
 
@@ -741,6 +743,8 @@ BAD_OMEGA = [math.nan, math.inf, -math.inf, 100.5, -1e9]
 def test_invalid_commands_are_refused_counted_and_change_nothing(rig, probe):
     params = transient_i()
     before = rig.latest_diag()
+    log_from = len(rig.process.output())
+    time.sleep(1.1)  # (paused) past the refusal log's 1 s throttle of an earlier test's
     marks = rig.restart()
     for value in BAD_BRAKE:
         rig.command_brake(value)
@@ -762,6 +766,14 @@ def test_invalid_commands_are_refused_counted_and_change_nothing(rig, probe):
     assert np.abs(omega - np.maximum(3.0 - 0.3 * t, 0.0)).max() < 1e-12
     assert_matches_closed_form(params, sample(joints, 40))
     probe.assert_all_finite()
+    # The log, throttled to one line a second, says how many since its last line.
+    time.sleep(1.1)
+    rig.command_brake(math.nan)
+    refused = before.count('commands_refused') + 11
+    line = rig.wait(lambda: re.findall(rf'\((\d+) refused since the last such message, '
+                                       rf'{refused} in all\)', rig.process.output()[log_from:]),
+                    'the refusal log line')
+    assert line == ['10'], line  # the ten of the burst: the first one logged, nine held back
 
 
 REFUSED_PARAMETERS = [
@@ -1035,7 +1047,10 @@ def test_transient_iv_halts_on_the_end_stop_and_says_so(rig_iv, probe):
     length = params.half_length
     marks = rig.restart()
     joints = rig.run_until(marks, 3.0)
-    t_hit = 1.1254405243009113  # x(t) = L for the closed form (brentq on closed_form)
+    # x(t) = L on the closed form, inside the ERRATA #21 window for (x0, v0) = (0, 1):
+    # brentq refuses a bracket without a sign change.
+    t_hit = brentq(lambda t: float(closed_form(params, [t])[0][0]) - length, 0.83, 1.54,
+                   xtol=1e-12)
     free = [j for j in joints if j.t < t_hit]
     stopped = [j for j in joints if j.t > t_hit]
     assert len(free) == 113 and all(abs(j.x) < length for j in free)
@@ -1053,8 +1068,6 @@ def test_transient_iv_halts_on_the_end_stop_and_says_so(rig_iv, probe):
     # Published on the level change, with the sample that first shows the bead there.
     first_warn = next(d for d in probe.diags_since(marks['diag']) if d.level == warn.level)
     assert first_warn.stamp == stopped[0].stamp, (first_warn.stamp, stopped[0].stamp)
-    # The ERRATA #21 window for (x0, v0) = (0, 1).
-    assert 0.83 < t_hit < 1.54
     probe.assert_all_finite()
 
 

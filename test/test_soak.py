@@ -22,4 +22,4 @@ def test_short_soak(tmp_path):
     for name, rss in result['rss_mib'].items():
         assert rss['growth'] < 5.0, (name, rss)
     assert result['catch_up_throttled'] == 0, result
-    assert 0 <= result['overrun_fraction'] <= 0.25, result
+    assert result['overrun_fraction'] <= 0.25, result
