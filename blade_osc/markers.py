@@ -29,7 +29,8 @@ def rig_geometry(params, theta: float, x: float, z: float, r_y: float, r_z: floa
                  force_scale: float) -> dict:
     """Points of the rig in the fixed frame, m. The rod's frame turns with
     theta: its x axis u = (cos, sin, 0) along the rod, y axis v = (-sin, cos,
-    0); the reaction (0, R_y, R_z) of frame `rod` is R_y v + R_z k there."""
+    0); the reaction (0, R_y, R_z) of frame `bead` (the rod's axes at the bead) is
+    R_y v + R_z k there."""
     cos, sin = math.cos(theta), math.sin(theta)
     hub = (0.0, 0.0, params.shaft_height + z)
     length = params.half_length

@@ -9,7 +9,7 @@ Topics (relative names, so a namespace or remapping moves them together):
   subscribes  brake_torque  std_msgs/Float64  N*m   > 0 brakes, < 0 drives
               omega_cmd     std_msgs/Float64  rad/s setpoint, tracked at max_angular_accel
   publishes   joint_states     sensor_msgs/JointState     rotor_joint, bead_joint, lift_joint
-              reaction_wrench  geometry_msgs/WrenchStamped frame `rod`: force (0, R_y, R_z)
+              reaction_wrench  geometry_msgs/WrenchStamped frame `bead`: force (0, R_y, R_z)
               /clock           rosgraph_msgs/Clock         when publish_clock
               /diagnostics     diagnostic_msgs/DiagnosticArray  diagnostics_rate Hz and on a level change
               rig_markers      visualization_msgs/MarkerArray  frame `base`, marker_rate Hz
@@ -131,9 +131,12 @@ def fill_joint_state(msg: JointState, stamp: Time, values) -> None:
 
 
 def fill_reaction_wrench(msg: WrenchStamped, stamp: Time, values) -> None:
-    """values: (R_y, R_z), the rod's reaction on the bead in frame `rod`."""
+    """values: (R_y, R_z), the rod's reaction on the bead in frame `bead` (the
+    URDF's bead link: the rod's axes, its origin at the bead). A wrench is
+    taken about its frame's origin, and the force acts at the bead, so the
+    torque is zero there (about the hub it would be x * (0, -R_z, R_y))."""
     msg.header.stamp = stamp
-    msg.header.frame_id = 'rod'
+    msg.header.frame_id = 'bead'
     msg.wrench.force.y, msg.wrench.force.z = values
 
 

@@ -57,7 +57,7 @@ def test_values_land_in_their_fields():
     wrench = deserialize_message(
         CdrTemplate(WrenchStamped, fill_reaction_wrench, 2).pack(1, 2, (3.5, -4.5)),
         WrenchStamped)
-    assert wrench.header.frame_id == 'rod'
+    assert wrench.header.frame_id == 'bead'
     assert (wrench.wrench.force.x, wrench.wrench.force.y, wrench.wrench.force.z) == (0, 3.5, -4.5)
     assert (wrench.wrench.torque.x, wrench.wrench.torque.y, wrench.wrench.torque.z) == (0, 0, 0)
 

@@ -127,7 +127,7 @@ def write_bag(path, trajectory, every: int = 10):
             velocity=np.array([trajectory.omega[k], trajectory.xdot[k], trajectory.zdot[k]]),
             effort=np.zeros(3))
         wrench = types['geometry_msgs/msg/WrenchStamped'](
-            header=Header(stamp=header.stamp, frame_id='rod'),
+            header=Header(stamp=header.stamp, frame_id='bead'),
             wrench=types['geometry_msgs/msg/Wrench'](
                 force=Vector3(x=0.0, y=trajectory.R_y[k], z=trajectory.R_z[k]),
                 torque=Vector3(x=0.0, y=0.0, z=0.0)))

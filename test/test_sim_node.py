@@ -270,7 +270,7 @@ class Probe:
             msg = deserialize_message(raw, WrenchStamped)
             f, m = msg.wrench.force, msg.wrench.torque
             wrench = Wrench(recv, stamp_ns(msg.header.stamp), (f.x, f.y, f.z), (m.x, m.y, m.z))
-            if msg.header.frame_id != 'rod':
+            if msg.header.frame_id != 'bead':
                 self._problem(f'reaction_wrench frame {msg.header.frame_id!r}')
             if not _finite(wrench.force + wrench.torque):
                 self._problem(f'non-finite wrench {wrench}')

@@ -59,5 +59,16 @@ def test_chain_is_a_tree_rooted_at_base(robot):
         children[child] = parent
     roots = links - set(children)
     assert roots == {'base'}
-    # the reaction_wrench frame is a link of the model
-    assert 'rod' in links
+    # The reaction_wrench frame is a link of the model: the bead, on the rod
+    # with the rod's axes (a prismatic joint along x, no rotation), so the
+    # wrench's force components are the rod frame's.
+    from blade_osc.sim_node import fill_reaction_wrench
+    from geometry_msgs.msg import WrenchStamped
+    wrench = WrenchStamped()
+    fill_reaction_wrench(wrench, wrench.header.stamp, (1.0, 2.0))
+    assert wrench.header.frame_id == 'bead' and children['bead'] == 'rod'
+    bead_joint = joints(robot)['bead_joint']
+    assert bead_joint.get('type') == 'prismatic'
+    assert floats(bead_joint.find('axis').get('xyz')) == [1, 0, 0]
+    origin = bead_joint.find('origin')
+    assert origin is None or floats(origin.get('rpy', '0 0 0')) == [0, 0, 0]
