@@ -58,6 +58,10 @@ class Emulator:
         # that long, the rig brakes with max_brake_torque (a safe action).
         self.command_timeout = 0.0
         self.command_timeouts = 0  # how many times it fell back to the brake
+        # The safety monitor's interlock (set_interlock): while engaged the rig
+        # brakes with max_brake_torque and takes no other command.
+        self.interlocked = False
+        self.interlock_refused = 0
         self.reset()
 
     # -- state ---------------------------------------------------------
@@ -72,6 +76,8 @@ class Emulator:
         self.last_command_step = 0  # the start's brake law counts as a command
         self.timed_out = False
         self.timed_out_at = None  # sim time of the last fall-back to the brake
+        if self.interlocked:  # a reset is no way around the interlock
+            self._interlock_brake()
 
     @property
     def t(self) -> float:
@@ -121,13 +127,42 @@ class Emulator:
         self.integrator.set_params(params)
 
     # -- commands -------------------------------------------------------
+    def set_interlock(self, engaged: bool) -> None:
+        """The safety monitor's interlock. Engaged: brake with max_brake_torque
+        from now and refuse every other command, so that no controller can
+        drive the rig even for a step. Released: the brake stays in force
+        until the next command, as after a command timeout."""
+        if engaged and not self.interlocked:
+            self._interlock_brake()
+        self.interlocked = engaged
+
+    def _interlock_brake(self) -> None:
+        brake = self.limits.max_brake_torque
+        self.integrator.apply_brake_torque(brake)
+        self.mode, self.command = 'interlock', brake
+
+    def _interlock_refuses(self, topic: str, value: float) -> str | None:
+        # The brake the interlock applies anyway is no override (the monitor
+        # sends it too); anything else is refused while it holds.
+        if not self.interlocked or (topic == 'brake_torque'
+                                    and value == self.limits.max_brake_torque):
+            return None
+        self.interlock_refused += 1
+        return (f'{topic} {value!r} refused: the safety interlock holds (the monitor\'s '
+                '~/reset releases it)')
+
     def command_brake_torque(self, value: float) -> str | None:
         """Apply a brake (> 0) or drive (< 0) torque from now; the reason if refused."""
         limit = self.limits.max_brake_torque
         if not (isinstance(value, float) and math.isfinite(value) and abs(value) <= limit):
             self.refused['brake_torque'] += 1
             return f'brake_torque {value!r} N*m refused: must be finite with |value| <= {limit}'
+        held = self._interlock_refuses('brake_torque', value)
+        if held:
+            return held
         self.accepted['brake_torque'] += 1
+        if self.interlocked:
+            return None  # the interlock's own brake, in force already
         self.integrator.apply_brake_torque(value)
         self.mode, self.command = 'torque', value
         self._commanded()
@@ -139,6 +174,9 @@ class Emulator:
         if not (isinstance(value, float) and math.isfinite(value) and abs(value) <= limit):
             self.refused['omega_cmd'] += 1
             return f'omega_cmd {value!r} rad/s refused: must be finite with |value| <= {limit}'
+        held = self._interlock_refuses('omega_cmd', value)
+        if held:
+            return held
         self.accepted['omega_cmd'] += 1
         omega, _ = self.omega()
         self.integrator.prescribe_omega(setpoint_law(omega, value, self.limits.max_angular_accel,
@@ -159,8 +197,8 @@ class Emulator:
 
     def _check_command_timeout(self) -> None:
         """Brake with max_brake_torque once no valid command came for command_timeout."""
-        if self.timed_out or self.command_timeout <= 0.0:
-            return
+        if self.timed_out or self.command_timeout <= 0.0 or self.interlocked:
+            return  # (the interlock brakes already)
         if not self._timed_out_after(self.step_count - self.last_command_step):
             return
         brake = self.limits.max_brake_torque
@@ -284,7 +322,8 @@ class Emulator:
                 'brake_torque_refused': self.refused['brake_torque'],
                 'omega_cmd_refused': self.refused['omega_cmd'],
                 'end_stop_hits': self.end_stop_hits,
-                'command_timeouts': self.command_timeouts}
+                'command_timeouts': self.command_timeouts,
+                'interlock_refused': self.interlock_refused}
 
 
 class Faults:

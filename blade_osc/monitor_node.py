@@ -12,7 +12,11 @@ Topics (relative names, like the simulator's; reliable, depth 10):
               ~/safe           std_msgs/Bool  transient local, depth 1: on every change; false
                                until fresh data arrives, and while anything is ERROR or STALE
                                or the interlock is latched
-              brake_torque     max_brake_torque while the interlock is latched (interlock: brake)
+              ~/interlock      std_msgs/Bool  transient local, depth 1: on every change, true
+                               while the interlock is latched; the sim obeys it (its
+                               interlock_topic: brakes, refuses every other command)
+              brake_torque     max_brake_torque while the interlock is latched (interlock: brake),
+                               for a rig that does not listen to ~/interlock
 Service: ~/reset (Trigger) releases the interlock; it re-latches at once if the
 condition still holds (success false, and the message says why).
 
@@ -79,12 +83,17 @@ class MonitorSteps(Entities):
         self.core = SafetyMonitor(config)
         self._levels = None  # of the last published diagnostics
         self._safe = None  # last published ~/safe
+        self._interlocked = None  # last published ~/interlock
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.diagnostics_pub = self._publisher(DiagnosticArray, '/diagnostics', reliable)
         self.safe_pub = self._publisher(Bool, '~/safe', latched)
+        # The latch itself, for the sim to obey (its interlock_topic): the
+        # re-sent brakes below leave a controller's command in force until
+        # they arrive, the sim's own interlock not even for a step.
+        self.interlock_pub = self._publisher(Bool, '~/interlock', latched)
         self.brake_pub = self._publisher(Float64, 'brake_torque', reliable)
         own = self._own
         own(self.create_subscription(JointState, 'joint_states', self._on_joint_states, reliable))
@@ -110,7 +119,7 @@ class MonitorSteps(Entities):
             self.create_timer(DIAGNOSTICS_PERIOD, lambda: self._evaluate(publish=True),
                               clock=steady)]
         self.active = True
-        self._levels = self._safe = None  # publish both at once
+        self._levels = self._safe = self._interlocked = None  # publish them all at once
         self._evaluate(publish=True)
         config = self.core.config
         self.get_logger().info(
@@ -228,7 +237,7 @@ class MonitorSteps(Entities):
             # Sim time, as the sim stamps its own /diagnostics: one time base on the topic.
             state = self.core.state
             if state is None:
-                array.header.stamp = self.get_clock().now().to_msg()
+                array.header.stamp = Time()  # no sample yet: sim time has not started
             else:
                 nanoseconds = round(state.t * 1e9)
                 array.header.stamp = Time(sec=nanoseconds // 1_000_000_000,
@@ -238,6 +247,9 @@ class MonitorSteps(Entities):
         if assessment.safe != self._safe:
             self._publish(self.safe_pub, Bool(data=assessment.safe))
             self._safe = assessment.safe
+        if self.core.interlock.latched != self._interlocked:
+            self._interlocked = self.core.interlock.latched
+            self._publish(self.interlock_pub, Bool(data=self._interlocked))
 
     def _on_reset(self, request, response):
         response.success, response.message = self.core.reset_interlock(time.monotonic())

@@ -36,7 +36,8 @@ def descriptor(name: str, description: str, bounds, read_only: bool, value):
                                                           to_value=float(bounds[1]))]
     else:
         result.type = ParameterType.PARAMETER_STRING
-        result.additional_constraints = 'one of: ' + ', '.join(bounds)
+        if bounds:  # choices; None: any string
+            result.additional_constraints = 'one of: ' + ', '.join(bounds)
     return result
 
 

@@ -8,6 +8,8 @@ use_sim_time:=true (as with Gazebo).
 Topics (relative names, so a namespace or remapping moves them together):
   subscribes  brake_torque  std_msgs/Float64  N*m   > 0 brakes, < 0 drives
               omega_cmd     std_msgs/Float64  rad/s setpoint, tracked at max_angular_accel
+              blade_monitor/interlock  std_msgs/Bool  (interlock_topic) the monitor's latch:
+                            while true, brake with max_brake_torque, refuse other commands
   publishes   joint_states     sensor_msgs/JointState     rotor_joint, bead_joint, lift_joint
               reaction_wrench  geometry_msgs/WrenchStamped frame `bead`: force (0, R_y, R_z)
               /clock           rosgraph_msgs/Clock         when publish_clock
@@ -32,10 +34,10 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Bool, Float64
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
@@ -86,6 +88,9 @@ SIM_PARAMETERS = {
     'restitution': (0.5, 'rebound speed / impact speed for end_stop = bounce', (0.0, 1.0), False),
     'realtime_priority': (0, 'SCHED_FIFO priority of the whole sim process (0: the default '
                           'scheduling); needs CAP_SYS_NICE or an rtprio limit', (0, 99), True),
+    'interlock_topic': ('blade_monitor/interlock', "the safety monitor's interlock "
+                        '(std_msgs/Bool, transient local): while true the sim brakes with '
+                        'max_brake_torque and refuses every other command ("": none)', None, True),
     'command_timeout': (0.0, 'brake with max_brake_torque when no valid command came for this '
                         'long, s of sim time (0: off)', (0.0, 1e6), False),
     'marker_rate': (20.0, 'rig_markers publications per second of wall-clock time (a view, '
@@ -225,6 +230,12 @@ class SimRig(Entities):
         self._own(self.create_subscription(Float64, 'brake_torque', self._on_brake_torque,
                                            reliable))
         self._own(self.create_subscription(Float64, 'omega_cmd', self._on_omega_cmd, reliable))
+        if get('interlock_topic'):
+            # Transient local: a sim started after the monitor latched gets the latch.
+            self._own(self.create_subscription(
+                Bool, get('interlock_topic'), self._on_interlock,
+                QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)))
         self._own(self.create_service(Trigger, '~/reset', self._on_reset))
         self._own(self.create_service(SetBool, '~/pause', self._on_pause))
         self._own(self.create_service(Trigger, '~/step', self._on_step))
@@ -395,15 +406,29 @@ class SimRig(Entities):
     def _on_omega_cmd(self, msg: Float64) -> None:
         self._log_refusal(self.emulator.command_omega(float(msg.data)))
 
+    @locked
+    def _on_interlock(self, msg: Bool) -> None:
+        if bool(msg.data) == self.emulator.interlocked:
+            return
+        self.emulator.set_interlock(bool(msg.data))
+        if msg.data:
+            self.get_logger().warning(
+                f'interlock engaged: braking with max_brake_torque = '
+                f'{self.emulator.limits.max_brake_torque:g} N*m, refusing every other command')
+        else:
+            self.get_logger().info('interlock released: the brake holds until the next command')
+        self._publish_diagnostics()
+
     def _log_refusal(self, reason: str | None) -> None:
         if reason is None:
             return
         # Throttled, so a flood of bad commands cannot flood the log; the
         # count of every refusal is in the diagnostics.
         self._refusals_since_log += 1
+        counts = self.emulator.counters()
         if self.get_logger().warning(
                 f'{reason} ({self._refusals_since_log} refused since the last such message, '
-                f'{self.emulator.counters()["commands_refused"]} in all)',
+                f'{counts["commands_refused"] + counts["interlock_refused"]} in all)',
                 throttle_duration_sec=1.0):
             self._refusals_since_log = 0  # logged: count afresh up to the next one
 
@@ -558,7 +583,8 @@ class SimRig(Entities):
     def _level(self) -> bytes:
         if self.halt_reason or self._wakeup_error():
             return DiagnosticStatus.ERROR
-        if self.emulator.latched_at or self.emulator.timed_out or self.faults.active() != 'none':
+        if (self.emulator.latched_at or self.emulator.timed_out or self.emulator.interlocked
+                or self.faults.active() != 'none'):
             return DiagnosticStatus.WARN
         return DiagnosticStatus.OK
 
@@ -576,6 +602,9 @@ class SimRig(Entities):
             status.message = f'halted: {self.halt_reason}'
         elif emulator.latched_at:
             status.message = f'bead on the end stop at x = {emulator.latched_at:+g} m'
+        elif emulator.interlocked:
+            status.message = ('interlock engaged: braking with max_brake_torque, every other '
+                              'command refused')
         elif emulator.timed_out:
             status.message = (f'command timeout: braking with max_brake_torque since no valid '
                               f'command came for {emulator.command_timeout:g} s')
@@ -616,6 +645,7 @@ class SimRig(Entities):
         values.update({name: str(count) for name, count in emulator.counters().items()})
         values.update({'command_timeout': f'{emulator.command_timeout:g}',
                        'timed_out': str(emulator.timed_out).lower(),
+                       'interlocked': str(emulator.interlocked).lower(),
                        'faults': self.faults.active(),
                        'fault_seed': str(self.faults.seed),
                        'publications_dropped': str(self.faults.dropped_publications),

@@ -52,6 +52,7 @@
     restitution: 0.5
     duration: 0.0
     command_timeout: 0.0  # s of sim time; 0: off
+    interlock_topic: blade_monitor/interlock  # the monitor's ~/interlock, obeyed; "": none
     # Fault injection (what is published only; the integrator's truth is untouched)
     fault_freeze: false
     fault_drop_fraction: 0.0

@@ -125,6 +125,37 @@ def test_brake_command_decelerates_and_stops_without_reversing():
     assert em.efforts()[0] == 0.0  # J_z omega' once held
 
 
+def test_the_interlock_brakes_refuses_every_other_command_and_survives_a_reset():
+    p = RigParams(shaft_inertia=2.0, brake_torque=0.0, omega0=3.0)
+    em = Emulator(p, DT, Limits(max_brake_torque=4.0))
+    em.set_command_timeout(0.3)  # s: longer than the 0.1 s before the interlock, not the 0.5 in it
+    assert em.command_omega(8.0) is None
+    em.advance(100)
+    omega_at = em.omega()[0]
+    em.set_interlock(True)
+    assert (em.mode, em.command) == ('interlock', 4.0)
+    before = em.counters()
+    assert 'interlock' in em.command_omega(9.0) and 'interlock' in em.command_brake_torque(-1.0)
+    assert 'interlock' in em.command_brake_torque(0.5)  # a weaker brake is an override too
+    assert 'must be finite' in em.command_brake_torque(math.nan)  # bad input: counted as such
+    assert em.command_brake_torque(4.0) is None  # the interlock's own brake changes nothing
+    after = em.counters()
+    assert after['interlock_refused'] == before['interlock_refused'] + 3
+    assert after['commands_refused'] == before['commands_refused'] + 1
+    assert after['commands_accepted'] == before['commands_accepted'] + 1
+    em.advance(500)  # 0.5 s at omega' = -4 / 2, and no command timeout takes over
+    assert em.omega() == (pytest.approx(omega_at - 1.0, abs=1e-9), -2.0)
+    assert (em.mode, em.timed_out) == ('interlock', False)
+    em.reset()  # back to t = 0 and the brake law of the parameters (none): still braked
+    assert (em.mode, em.command, em.omega()[1]) == ('interlock', 4.0, -2.0)
+    em.set_interlock(False)  # released: the brake holds until the next command
+    em.advance(10)
+    assert em.omega()[1] == -2.0 and em.mode == 'interlock'
+    assert em.command_brake_torque(-1.0) is None
+    em.advance(10)
+    assert em.omega()[1] == 0.5 and em.mode == 'torque'
+
+
 def test_negative_torque_drives():
     em = Emulator(RigParams(shaft_inertia=2.0, brake_torque=0.0), DT)
     assert em.command_brake_torque(-1.0) is None

@@ -313,13 +313,20 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         # -- while latched: a controller cannot spin the shaft up, nor switch the interlock off
         result = probe.set_parameter('interlock', 'none', both)
         assert not result.successful and '~/reset' in result.reason, result
+        # The sim obeys the monitor's ~/interlock itself: it refuses the command (counted),
+        # so the shaft never moves, not even for the samples before the monitor re-brakes.
+        probe.wait_for(lambda: probe.sim_values.get('interlocked') == 'true',
+                       "the sim's diagnostics: interlocked", TIMEOUT, both)
+        refused = int(probe.sim_values['interlock_refused'])
         command_sent = time.monotonic()
         probe.omega_pub.publish(Float64(data=8.0))
+        probe.wait_for(lambda: int(probe.sim_values['interlock_refused']) == refused + 1,
+                       'the sim refusing omega_cmd under the interlock', TIMEOUT, both)
         probe.wait_for(lambda: probe.joints[-1][0] > command_sent + 1.0, '1 s of joint_states',
                        TIMEOUT, both)
         after = [j for j in probe.joints if j[0] > command_sent]
-        assert max(j[2] for j in after) < 0.5, 'omega_cmd overrode the interlock'
-        probe.wait_for(lambda: probe.joints[-1][2] == 0.0, 'the shaft held at rest', TIMEOUT, both)
+        assert {j[2] for j in after} == {0.0}, 'omega_cmd overrode the interlock'
+        assert probe.sim_values['mode'] == 'interlock', probe.sim_values
 
         # -- ~/reset while the bead sits on the end stop: re-latched at once
         response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both)
