@@ -393,6 +393,7 @@ def main(argv=None) -> int:
     floor_latency_p99 = statistics.median(
         r.get('command_latency_ms', {}).get('p99', float('nan'))
         for r in loop['bare_events_cdr']['runs'])
+    drift = max(abs(r.get('drift_ms', float('inf'))) for r in sim_runs)
     dop = batch['DOP853']['seconds']['median'] / batch['simulate']['seconds']['median']
     rows = [
         {'name': 'sim CPU / bare-rclpy floor (EventsExecutor)', 'measured': sim_cpu / floor_cpu,
@@ -409,8 +410,8 @@ def main(argv=None) -> int:
         {'name': 'publish period p99 / bare CDR floor p99 (both at the subscriber)',
          'measured': period_p99 / floor_period_p99, 'target': '<= 1.3', 'unit': 'ratio',
          'met': period_p99 / floor_period_p99 <= 1.3},
-        {'name': 'sim-time drift at the end', 'measured': abs(sim.get('drift_ms', float('nan'))),
-         'target': '<= 1.0', 'unit': 'ms', 'met': abs(sim.get('drift_ms', 1e9)) <= 1.0},
+        {'name': 'sim-time drift at the end (largest |drift| of the runs)', 'measured': drift,
+         'target': '<= 1.0', 'unit': 'ms', 'met': drift <= 1.0},
         {'name': 'command -> state latency p99', 'measured': latency_p99, 'target': '<= 1.5',
          'unit': 'ms', 'met': latency_p99 <= 1.5},
         {'name': 'command -> state latency p99 / bare CDR floor p99 (next tick, no physics)',

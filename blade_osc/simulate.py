@@ -181,7 +181,11 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
 
         def beyond(h):
             return abs(integrator.advance(t_before, before, h)[1]) - params.half_length
-        h_exit = brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE)
+        # The batch solution and this stepper agree to ~1e-12 m: where the stepper
+        # still has the bead (just) inside at the step's end, the exit is that end
+        # (brentq would refuse a bracket without a sign change).
+        h_exit = (brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE) if beyond(dt) > 0.0
+                  else dt)
         t_exit = t_before + h_exit
         theta[k], x[k], xdot[k], z[k], zdot[k] = integrator.advance(t_before, before, h_exit)
         t[k] = t_exit
@@ -222,7 +226,11 @@ def simulate_stepping(params: RigParams, n_steps: int, dt: float,
             continue
         def beyond(h):
             return abs(integrator.advance(t_before, before, h)[1]) - length
-        h_exit = brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE)
+        # The batch solution and this stepper agree to ~1e-12 m: where the stepper
+        # still has the bead (just) inside at the step's end, the exit is that end
+        # (brentq would refuse a bracket without a sign change).
+        h_exit = (brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE) if beyond(dt) > 0.0
+                  else dt)
         t_exit = t_before + h_exit
         record(t_exit, integrator.advance(t_before, before, h_exit))
         break

@@ -64,12 +64,19 @@ make_venv() {
         return 0
     fi
     rm -rf "$VENV"
-    if grep -q ensurepip "$errors" && [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null 2>&1; then
+    # As root, or through sudo where it needs no password (no prompt in CI).
+    local as_root=()
+    if [[ $(id -u) -ne 0 ]] && command -v sudo >/dev/null 2>&1 && sudo -n true 2>/dev/null; then
+        as_root=(sudo -n)
+    fi
+    if grep -q ensurepip "$errors" && [[ $(id -u) -eq 0 || ${#as_root[@]} -gt 0 ]] \
+            && command -v apt-get >/dev/null 2>&1; then
         log "$python -m venv failed for lack of ensurepip: apt-get install python3.11-venv"
         rm -f "$errors"
-        export DEBIAN_FRONTEND=noninteractive
-        apt-get update -qq >/dev/null || die 'apt-get update failed'
-        apt-get install -y -qq python3.11-venv >/dev/null || die "apt-get install python3.11-venv failed"
+        "${as_root[@]}" env DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null \
+            || die 'apt-get update failed'
+        "${as_root[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3.11-venv \
+            >/dev/null || die "apt-get install python3.11-venv failed"
         "$python" -m venv "$VENV" >/dev/null || { rm -rf "$VENV"; die "$python -m venv failed after installing python3.11-venv"; }
         return 0
     fi

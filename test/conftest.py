@@ -22,8 +22,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parents[1]
+
+# Property tests draw the same examples on every run (STYLE: no unseeded
+# randomness in tests), so a failure in CI is the one seen at home;
+# HYPOTHESIS_PROFILE=explore draws fresh ones, to look for new failures.
+settings.register_profile('derandomized', derandomize=True)
+settings.register_profile('explore', derandomize=False)
+settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'derandomized'))
 LOOPBACK_PROFILE = REPO / 'blade_osc' / 'dds' / 'fastdds-loopback.xml'
 
 # Variables that could add non-loopback peers or transports, or switch the
