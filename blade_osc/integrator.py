@@ -114,8 +114,12 @@ class RigIntegrator:
         self.message = None
 
     def _richer_model(self, params: RigParams) -> RicherModel | None:
-        """The richer model if any extension is on (or the shaft was built coupled)."""
-        return RicherModel(params) if params.extensions_on or self.coupled else None
+        """The richer model if any extension is on or the shaft was built
+        coupled. couple_shaft itself counts only from construction (the next
+        reset): set live, it must not switch the stepping and the meaning of
+        the rotor effort over to the richer model of a shaft still uncoupled."""
+        others = set(params.extensions_on) - {'couple_shaft'}
+        return RicherModel(params) if others or self.coupled else None
 
     @property
     def t(self) -> float:

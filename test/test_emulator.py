@@ -156,6 +156,20 @@ def test_the_interlock_brakes_refuses_every_other_command_and_survives_a_reset()
     assert em.omega()[1] == 0.5 and em.mode == 'torque'
 
 
+def test_couple_shaft_set_live_waits_for_the_reset():
+    """README: couple_shaft applies at the next reset. Set live, the shaft is
+    not coupled yet: same paper-model stepping and efforts as without it."""
+    p = scenario('transient_i')
+    plain, live = Emulator(p, DT), Emulator(p, DT)
+    live.set_params(p.replace(couple_shaft=True))
+    plain.advance(200)
+    live.advance(200)
+    assert live.integrator.richer is None and not live.integrator.coupled
+    assert live.state == plain.state and live.efforts() == plain.efforts()
+    live.reset()
+    assert live.integrator.coupled and live.integrator.richer is not None
+
+
 def test_negative_torque_drives():
     em = Emulator(RigParams(shaft_inertia=2.0, brake_torque=0.0), DT)
     assert em.command_brake_torque(-1.0) is None
