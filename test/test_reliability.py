@@ -220,9 +220,11 @@ def test_command_timeout_and_fault_injection_as_published(probe, processes, tmp_
     # -- freeze: the same values again, with new stamps
     probe.set_parameters('blade_sim', fault_noise_std=0.0, fault_freeze=True)
     mark, t_mark = len(probe.messages('/joint_states')), clock_s(probe)
-    wait_until(lambda: clock_s(probe) >= t_mark + 0.5, '0.5 s more', TIMEOUT,
+    wait_until(lambda: clock_s(probe) >= t_mark + 0.6, '0.6 s more', TIMEOUT,
                processes.assert_alive)
-    frozen = joints(probe)[mark + 2:]
+    # From 0.1 s of sim time after the probe's clock at the change, as for the
+    # noise: samples published before it may still be in flight at `mark`.
+    frozen = [j for j in joints(probe)[mark:] if j[0] > t_mark * 1e9 + 0.1e9]
     assert len(frozen) >= 30 and len({(p, v, e) for _, p, v, e in frozen}) == 1
     assert len({s for s, *_ in frozen}) == len(frozen)  # stamps keep advancing
     wait_until(lambda: probe.last_status(SIM_STATUS)[2]['faults'] == 'freeze', 'freeze in '
