@@ -16,7 +16,7 @@ a busy process spinning on the CPU. Per phase it prints one JSON line:
   received_rate_hz, delivery_delay_ms   what this probe received, and how late
                      (the probe's own load shows here, not the sim's)
   stamp_gaps         consecutive stamps not one period apart (steps skipped: 0)
-  overruns           wake-ups that found a whole extra period due (caught up)
+  overruns           wake-ups that missed their next slot (ended a whole period late; caught up)
 
 DDS stays on loopback: the loopback profile, ROS_AUTOMATIC_DISCOVERY_RANGE=
 SYSTEM_DEFAULT and a random ROS_DOMAIN_ID are set before rclpy is imported,
