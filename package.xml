@@ -30,6 +30,8 @@
   <!-- rosbags (record) has no rosdep key: pip install rosbags -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-sympy</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

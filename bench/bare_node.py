@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from blade_osc.cdr_template import CdrTemplate  # noqa: E402
-from blade_osc.node_runtime import make_executor, spin  # noqa: E402
+from blade_osc.node_runtime import make_executor, spin, tighten_timer_slack  # noqa: E402
 from blade_osc.sim_node import fill_joint_state, fill_reaction_wrench  # noqa: E402
 
 
@@ -66,6 +66,9 @@ class Bare(Node):
 
 
 def main():
+    # The sim's wake-up thread sleeps with a 1 ns timer slack; threads inherit
+    # it, so the executor's timer thread here, started after, does too.
+    tighten_timer_slack()
     rclpy.init()
     node = Bare(publish_cdr=sys.argv[2:3] == ['cdr'])
     executor = make_executor(sys.argv[1])

@@ -1,6 +1,7 @@
 """The machine's own timer floor: a plain Python loop sleeping to absolute
 deadlines of a fixed period (no ROS), as a peer for the simulator's publish
-period and overruns measured in the same run.
+period and overruns measured in the same run; it sleeps with the timer slack
+of the sim's wake-up thread (1 ns).
 
     python bench/timer_floor.py SECONDS PERIOD_S [REALTIME_PRIORITY] [--work-s W]
 
@@ -52,6 +53,9 @@ def main():
     parser.add_argument('priority', type=int, nargs='?', default=0)
     parser.add_argument('--work-s', type=float, default=0.0)
     options = parser.parse_args()
+    # The sim's wake-up thread sleeps with a 1 ns timer slack: the floor too.
+    from blade_osc.node_runtime import tighten_timer_slack
+    tighten_timer_slack()
     if options.priority:  # the same scheduling as a sim with realtime_priority
         from blade_osc.node_runtime import use_realtime_priority
         use_realtime_priority(options.priority)

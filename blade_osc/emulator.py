@@ -129,11 +129,15 @@ class Emulator:
     # -- commands -------------------------------------------------------
     def set_interlock(self, engaged: bool) -> None:
         """The safety monitor's interlock. Engaged: brake with max_brake_torque
-        from now and refuse every other command, so that no controller can
-        drive the rig even for a step. Released: the brake stays in force
-        until the next command, as after a command timeout."""
+        from now and refuse every command that would drive or free the shaft,
+        so that no controller can, even for a step. Released: the brake stays
+        in force until the next command, a torque command like any other, and
+        the command timeout counts from the release."""
         if engaged and not self.interlocked:
             self._interlock_brake()
+        elif self.interlocked and not engaged:
+            self.mode = 'torque'
+            self.last_command_step = self.step_count
         self.interlocked = engaged
 
     def _interlock_brake(self) -> None:
@@ -142,10 +146,10 @@ class Emulator:
         self.mode, self.command = 'interlock', brake
 
     def _interlock_refuses(self, topic: str, value: float) -> str | None:
-        # The brake the interlock applies anyway is no override (the monitor
-        # sends it too); anything else is refused while it holds.
-        if not self.interlocked or (topic == 'brake_torque'
-                                    and value == self.limits.max_brake_torque):
+        # A brake is no override: the interlock brakes harder anyway (and the
+        # monitor re-sends its own, whatever its max_brake_torque); a drive,
+        # a zero torque or an omega setpoint is refused while it holds.
+        if not self.interlocked or (topic == 'brake_torque' and value > 0.0):
             return None
         self.interlock_refused += 1
         return (f'{topic} {value!r} refused: the safety interlock holds (the monitor\'s '
@@ -162,7 +166,7 @@ class Emulator:
             return held
         self.accepted['brake_torque'] += 1
         if self.interlocked:
-            return None  # the interlock's own brake, in force already
+            return None  # a brake: the interlock's, harder, stays in force
         self.integrator.apply_brake_torque(value)
         self.mode, self.command = 'torque', value
         self._commanded()
@@ -251,7 +255,7 @@ class Emulator:
     def _steps_to_timeout(self) -> int | float:
         """How many steps, up to and including the one after which
         _check_command_timeout fires (inf: it never will)."""
-        if self.timed_out or self.command_timeout <= 0.0:
+        if self.timed_out or self.command_timeout <= 0.0 or self.interlocked:
             return math.inf
         since = self.step_count - self.last_command_step
         steps = max(1, math.ceil((self.command_timeout - 1e-12) / self.dt) - since - 1)

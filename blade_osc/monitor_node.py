@@ -12,9 +12,10 @@ Topics (relative names, like the simulator's; reliable, depth 10):
               ~/safe           std_msgs/Bool  transient local, depth 1: on every change; false
                                until fresh data arrives, and while anything is ERROR or STALE
                                or the interlock is latched
-              ~/interlock      std_msgs/Bool  transient local, depth 1: on every change, true
-                               while the interlock is latched; the sim obeys it (its
-                               interlock_topic: brakes, refuses every other command)
+              ~/interlock      std_msgs/Bool  transient local, depth 1: true on latching,
+                               false on a ~/reset that releases it (nothing before the first
+                               latch: a new monitor does not release its predecessor's); the
+                               sim obeys it (interlock_topic: brakes, refuses drive commands)
               brake_torque     max_brake_torque while the interlock is latched (interlock: brake),
                                for a rig that does not listen to ~/interlock
 Service: ~/reset (Trigger) releases the interlock; it re-latches at once if the
@@ -83,7 +84,10 @@ class MonitorSteps(Entities):
         self.core = SafetyMonitor(config)
         self._levels = None  # of the last published diagnostics
         self._safe = None  # last published ~/safe
-        self._interlocked = None  # last published ~/interlock
+        # Last published ~/interlock. False to start with, so that nothing is
+        # published before the latch changes: a monitor started anew must not
+        # release a latch its predecessor left in the sim; ~/reset does.
+        self._interlocked = False
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -119,7 +123,7 @@ class MonitorSteps(Entities):
             self.create_timer(DIAGNOSTICS_PERIOD, lambda: self._evaluate(publish=True),
                               clock=steady)]
         self.active = True
-        self._levels = self._safe = self._interlocked = None  # publish them all at once
+        self._levels = self._safe = None  # publish both at once
         self._evaluate(publish=True)
         config = self.core.config
         self.get_logger().info(
@@ -260,6 +264,7 @@ class MonitorSteps(Entities):
             self.get_logger().warning(f'~/reset: {response.message}')
         if self.core.interlock.latched:
             self._brake()
+        self._interlocked = None  # published whatever it is: the reset of a latch left behind
         self._evaluate(publish=True)
         return response
 

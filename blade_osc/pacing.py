@@ -67,19 +67,25 @@ class Pacer:
         self.periods = DurationHistogram()  # between wake-ups
         self.work = DurationHistogram()  # of the wake-ups that had steps due
         self._last_wakeup_ns = None
+        self._first_of_schedule = True  # see work_done
 
     def work_done(self, started_ns: int, ended_ns: int, steps: int, deadline_ns: int) -> None:
         """Record a wake-up's work on `steps` steps, and count it if it took
-        longer than the wall time they stand for (a catch-up of several
-        periods may take as long), or ended a period past `deadline_ns`, the
-        deadline it was woken for. (In time, not in steps due: where a
-        period is not a whole number of steps, punctual wake-ups find one
-        step more or less in turn.)"""
+        longer than its period or than the wall time its steps stand for,
+        whichever is longer (a catch-up of several periods may take as long),
+        or if it ended a period or more past `deadline_ns`, the deadline it
+        was woken for. In time, not in steps: where a period is not a whole
+        number of steps, punctual wake-ups find one step more or less in
+        turn. The first wake-up of a schedule is not judged: it may come from
+        a sleep begun for the schedule before (WakeupThread sleeps in slices)."""
+        first = self._first_of_schedule
+        self._first_of_schedule = False
         if steps > 0:
             self.work.add(ended_ns - started_ns)
-            if ended_ns - started_ns > steps * self.dt_ns / self.real_time_factor:
+            allowed = max(self.period_ns, steps * self.dt_ns / self.real_time_factor)
+            if ended_ns - started_ns > allowed and not first:
                 self.work_overruns += 1
-        if ended_ns - deadline_ns >= self.period_ns:
+        if ended_ns - deadline_ns >= self.period_ns and not first:
             self.overruns += 1
 
     def start(self, now_ns: int, step_count: int) -> None:
@@ -87,6 +93,7 @@ class Pacer:
         # A pause, or a new real_time_factor, is not a period of this schedule.
         self.periods, self.work, self._last_wakeup_ns = (DurationHistogram(),
                                                          DurationHistogram(), None)
+        self._first_of_schedule = True
 
     def record_wakeup(self, now_ns: int) -> None:
         if self._last_wakeup_ns is not None:

@@ -43,8 +43,9 @@ FORECAST_STEP = 0.005  # s of sim time
 # name: (default, unit, description, (low, high) or choices). The defaults
 # match config/rig.yaml, which the node reads; these serve tests and scripts.
 LIMIT_PARAMETERS = {
-    'max_brake_torque': (10.0, 'N*m', 'brake torque the interlock commands; the simulator '
-                         'refuses larger |brake_torque| commands', (1e-6, 1e6)),
+    'max_brake_torque': (10.0, 'N*m', 'brake torque the interlock commands (a sim listening '
+                         "to ~/interlock brakes with its own); the simulator refuses larger "
+                         '|brake_torque| commands', (1e-6, 1e6)),
     'max_angular_accel': (1.0, 'rad/s^2', 'slew rate at which omega tracks omega_cmd (the '
                           'forecast of an omega_cmd)', (1e-6, 1e6)),
 }

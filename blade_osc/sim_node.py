@@ -32,6 +32,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -72,7 +73,8 @@ SIM_PARAMETERS = {
                      'subscribers can connect before t = 0', None, True),
     'publish_clock': (True, 'publish /clock with the sim time', None, True),
     'max_catch_up': (0.1, 'most wall-clock time worth of steps (times real_time_factor) '
-                     'integrated in one wake-up after a late one, s',
+                     'integrated in one wake-up after a late one, s (never less than three '
+                     'wake-up periods)',
                      (0.001, 10.0), False),
     'max_wakeup_rate': (1000.0, 'most wake-ups of the real-time loop per second of wall-clock '
                         'time, Hz: where publications fall due faster (a high real_time_factor) '
@@ -230,12 +232,17 @@ class SimRig(Entities):
         self._own(self.create_subscription(Float64, 'brake_torque', self._on_brake_torque,
                                            reliable))
         self._own(self.create_subscription(Float64, 'omega_cmd', self._on_omega_cmd, reliable))
+        self.interlock_sub = None
         if get('interlock_topic'):
             # Transient local: a sim started after the monitor latched gets the latch.
-            self._own(self.create_subscription(
-                Bool, get('interlock_topic'), self._on_interlock,
-                QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)))
+            try:
+                self.interlock_sub = self._own(self.create_subscription(
+                    Bool, get('interlock_topic'), self._on_interlock,
+                    QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)))
+            except InvalidTopicNameException as error:
+                raise ConfigError(f'interlock_topic = {get("interlock_topic")!r}: {error}') \
+                    from None
         self._own(self.create_service(Trigger, '~/reset', self._on_reset))
         self._own(self.create_service(SetBool, '~/pause', self._on_pause))
         self._own(self.create_service(Trigger, '~/step', self._on_step))
@@ -324,13 +331,14 @@ class SimRig(Entities):
                      1.0 / self._value('max_wakeup_rate'))
         self.pacer.period_ns = period * 1e9
         # In wall time, so that a fast real_time_factor does not turn an
-        # ordinary few-ms hiccup into throttling; and never less than two
-        # wake-ups' steps, or a period longer than max_catch_up (a low
+        # ordinary few-ms hiccup into throttling; and never less than three
+        # wake-ups' steps (the one after a missed slot is due two periods and
+        # its own lateness), or a period longer than max_catch_up (a low
         # publish_rate or real_time_factor, a low max_wakeup_rate) would
         # throttle every wake-up and sim time would fall behind for good.
         self.pacer.max_catch_up = max(
             round(self._value('max_catch_up') * factor * self.integration_rate),
-            2 * math.ceil(period * factor * self.integration_rate - 1e-9))
+            3 * math.ceil(period * factor * self.integration_rate - 1e-9))
         return period
 
     # -- parameters -------------------------------------------------------
@@ -646,6 +654,10 @@ class SimRig(Entities):
         values.update({'command_timeout': f'{emulator.command_timeout:g}',
                        'timed_out': str(emulator.timed_out).lower(),
                        'interlocked': str(emulator.interlocked).lower(),
+                       # A monitor renamed or remapped away from interlock_topic shows here as 0.
+                       'interlock_publishers': (
+                           str(self.count_publishers(self.interlock_sub.topic_name))
+                           if self.interlock_sub is not None else ''),
                        'faults': self.faults.active(),
                        'fault_seed': str(self.faults.seed),
                        'publications_dropped': str(self.faults.dropped_publications),

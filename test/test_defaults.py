@@ -13,13 +13,16 @@ from blade_osc.sim_node import SIM_PARAMETERS, package_defaults
 def test_rig_yaml_names_every_parameter_with_the_codes_default():
     defaults = package_defaults()
     rig = RigParams()
-    code = {name: getattr(rig, name) for name in ALL_FIELDS}
-    code.update({name: spec[0] for name, spec in {**SIM_PARAMETERS, **OWN_PARAMETERS}.items()})
-    missing = sorted(set(code) - set(defaults))
-    assert not missing, f'not in config/rig.yaml: {missing}'
-    differ = {name: (defaults[name], value) for name, value in code.items()
-              if defaults[name] != value or type(defaults[name]) is not type(value)}
-    assert not differ, f'config/rig.yaml against the code (yaml, code): {differ}'
+    # Each table on its own: both nodes declare max_brake_torque and max_angular_accel.
+    tables = {'RigParams': {name: getattr(rig, name) for name in ALL_FIELDS},
+              'SIM_PARAMETERS': {name: spec[0] for name, spec in SIM_PARAMETERS.items()},
+              'OWN_PARAMETERS': {name: spec[0] for name, spec in OWN_PARAMETERS.items()}}
+    for table, code in tables.items():
+        missing = sorted(set(code) - set(defaults))
+        assert not missing, f'{table}: not in config/rig.yaml: {missing}'
+        differ = {name: (defaults[name], value) for name, value in code.items()
+                  if defaults[name] != value or type(defaults[name]) is not type(value)}
+        assert not differ, f'{table}: config/rig.yaml against the code (yaml, code): {differ}'
     limits = Limits()
     assert {field.name: defaults[field.name] for field in dataclasses.fields(Limits)} \
         == dataclasses.asdict(limits)

@@ -136,21 +136,27 @@ def test_the_interlock_brakes_refuses_every_other_command_and_survives_a_reset()
     assert (em.mode, em.command) == ('interlock', 4.0)
     before = em.counters()
     assert 'interlock' in em.command_omega(9.0) and 'interlock' in em.command_brake_torque(-1.0)
-    assert 'interlock' in em.command_brake_torque(0.5)  # a weaker brake is an override too
+    assert 'interlock' in em.command_brake_torque(0.0)  # a free shaft is an override too
     assert 'must be finite' in em.command_brake_torque(math.nan)  # bad input: counted as such
-    assert em.command_brake_torque(4.0) is None  # the interlock's own brake changes nothing
+    # A brake, the monitor's own whatever its max_brake_torque, changes nothing.
+    assert em.command_brake_torque(4.0) is None and em.command_brake_torque(0.5) is None
+    assert (em.mode, em.command) == ('interlock', 4.0)
     after = em.counters()
     assert after['interlock_refused'] == before['interlock_refused'] + 3
     assert after['commands_refused'] == before['commands_refused'] + 1
-    assert after['commands_accepted'] == before['commands_accepted'] + 1
+    assert after['commands_accepted'] == before['commands_accepted'] + 2
     em.advance(500)  # 0.5 s at omega' = -4 / 2, and no command timeout takes over
     assert em.omega() == (pytest.approx(omega_at - 1.0, abs=1e-9), -2.0)
     assert (em.mode, em.timed_out) == ('interlock', False)
     em.reset()  # back to t = 0 and the brake law of the parameters (none): still braked
     assert (em.mode, em.command, em.omega()[1]) == ('interlock', 4.0, -2.0)
+    em.advance(400)  # 0.4 s since the reset: longer than the timeout, which the latch holds off
     em.set_interlock(False)  # released: the brake holds until the next command
-    em.advance(10)
-    assert em.omega()[1] == -2.0 and em.mode == 'interlock'
+    assert (em.mode, em.command) == ('torque', 4.0)
+    em.advance(290)  # the timeout counts from the release: not yet
+    assert em.omega()[1] == -2.0 and (em.mode, em.timed_out) == ('torque', False)
+    em.advance(20)
+    assert (em.mode, em.timed_out) == ('timeout', True)  # 0.3 s after the release
     assert em.command_brake_torque(-1.0) is None
     em.advance(10)
     assert em.omega()[1] == 0.5 and em.mode == 'torque'
@@ -388,6 +394,7 @@ def test_pacer_catches_up_after_a_late_wakeup():
     pacer = Pacer(1e-3, 1.0, period=0.01, max_catch_up=100)
     pacer.start(0, 0)
     count = pacer.steps_due(10 * MS, 0)
+    pacer.work_done(10 * MS, 11 * MS, count, 10 * MS)
     due = pacer.steps_due(65 * MS, count)  # 45 ms late for its 20 ms deadline
     assert due == 55 and pacer.throttled == 0
     pacer.work_done(65 * MS, 66 * MS, due, 20 * MS)
@@ -457,7 +464,11 @@ def test_a_new_real_time_factor_reanchors_without_a_jump(factor):
 def test_work_overruns_count_wakeups_whose_work_outlasts_the_period():
     # 10 steps of 1 ms per wake-up at RTF 2: a 5 ms wake-up period of wall time.
     pacer = Pacer(1e-3, 2.0, period=0.005, max_catch_up=1000)
-    pacer.start(0, 0)
+    pacer.start(-10 * MS, 0)
+    # The first wake-up of a schedule is not judged (it may end a sleep begun
+    # for the schedule before): this one would be both kinds of overrun.
+    pacer.work_done(-5 * MS, 10 * MS, 10, -10 * MS)
+    assert pacer.work_overruns == pacer.overruns == 0
     pacer.work_done(0, 5 * MS - 1, 10, 0)  # within its steps' wall time and its period
     assert pacer.work_overruns == pacer.overruns == 0
     # Exactly its steps' wall time: kept up; but it ends on the next deadline,
@@ -468,11 +479,25 @@ def test_work_overruns_count_wakeups_whose_work_outlasts_the_period():
     assert pacer.work_overruns == 1 and pacer.overruns == 2
     # A late start (a whole period late) is an overrun, not a work overrun:
     # catching up its 20 steps in 6 ms is within their 10 ms of wall time.
-    assert pacer.steps_due(25 * MS, 30) == 20
+    assert pacer.steps_due(25 * MS, 50) == 20
     pacer.work_done(25 * MS, 31 * MS, 20, 20 * MS)
     assert pacer.work_overruns == 1 and pacer.overruns == 3
     pacer.work_done(35 * MS, 45 * MS, 0, 35 * MS)  # nothing was due: no work sample
-    assert pacer.work_overruns == 1 and pacer.work.total == 4
+    assert pacer.work_overruns == 1 and pacer.work.total == 5
+
+
+def test_a_wakeup_may_work_its_whole_period_when_it_stands_for_fewer_steps():
+    """At RTF 1.4 a 1 ms period alternates 1 and 2 steps; the 1-step wake-up's
+    step stands for 0.71 ms, but it has the whole period before the next."""
+    pacer = Pacer(1e-3, 1.4, period=0.001, max_catch_up=1000)
+    pacer.start(0, 0)
+    pacer.work_done(0, 100_000, 1, 0)  # the first of the schedule
+    pacer.work_done(MS, MS + 800_000, 1, MS)  # 0.8 ms: more than 0.71, less than 1
+    assert pacer.work_overruns == 0
+    pacer.work_done(2 * MS, 3 * MS - 1, 2, 2 * MS)  # 2 steps: 1.43 ms allowed
+    assert pacer.work_overruns == 0 and pacer.overruns == 0
+    pacer.work_done(3 * MS, 4 * MS + 500_000, 1, 3 * MS)  # 1.5 ms: longer than both
+    assert pacer.work_overruns == 1 and pacer.overruns == 1
 
 
 def test_overruns_are_missed_slots_in_time_whatever_the_steps_per_period():

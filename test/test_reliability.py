@@ -34,7 +34,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Bool, Float64  # noqa: E402
-from std_srvs.srv import Trigger  # noqa: E402
+from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
 from blade_osc.emulator import Emulator, Faults, Limits  # noqa: E402
 from blade_osc.params import RigParams  # noqa: E402
@@ -432,12 +432,28 @@ def test_sim_and_monitor_killed_and_restarted(probe, processes, tmp_path):
                STARTUP_TIMEOUT, processes.items[-1].assert_alive)
     time.sleep(1.0)
     assert probe.last_status(FORECAST)[2]['interlock_latched'] == 'true' and safe[-1] is False
-    response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request())
-    assert response.success, response.message
-    wait_until(lambda: safe[-1] is True, '~/safe true after ~/reset', TIMEOUT,
-               monitor.assert_alive)
 
-    # -- SIGKILL the monitor: the sim runs on
+    def sim_value(name):
+        return probe.last_status(SIM_STATUS)[2].get(name)
+    # The new sim took the latch from ~/interlock (transient local): it brakes itself.
+    wait_until(lambda: sim_value('interlocked') == 'true', 'the new sim interlocked', TIMEOUT,
+               sim2.assert_alive)
+    assert sim_value('interlock_publishers') == '1' and sim_value('mode') == 'interlock'
+    # (Resent if unanswered: a second reset answers 'was not latched', success too.)
+    response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), idempotent=True)
+    assert response.success, response.message
+    wait_until(lambda: safe[-1] is True and sim_value('interlocked') == 'false',
+               '~/safe true after ~/reset, and the sim released', TIMEOUT, monitor.assert_alive)
+
+    # -- latched again (a paused sim goes STALE); the sim runs on, still interlocked
+    assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=True),
+                      idempotent=True).success
+    wait_until(lambda: sim_value('interlocked') == 'true', 'latched by STALE data', TIMEOUT,
+               monitor.assert_alive)
+    assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False),
+                      idempotent=True).success
+
+    # -- SIGKILL the monitor: the sim runs on, and keeps the latch
     monitor.proc.kill()
     monitor.proc.wait(timeout=30)
     t_kill = clock_s(probe)
@@ -455,6 +471,14 @@ def test_sim_and_monitor_killed_and_restarted(probe, processes, tmp_path):
                monitor2.assert_alive)
     assert probe.last_status(FORECAST)[2]['interlock_latched'] == 'false'
     assert probe.last_status(FRESHNESS)[0] == OK
+    # The new monitor has not released its predecessor's latch; its ~/reset does.
+    time.sleep(1.5)  # the sim's 1 Hz diagnostics
+    # (The graph may still list the killed monitor's publisher: its lease has not run out.)
+    assert sim_value('interlocked') == 'true' and int(sim_value('interlock_publishers')) >= 1
+    assert probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(),
+                      idempotent=True).success
+    wait_until(lambda: sim_value('interlocked') == 'false', "the sim released by the new "
+               "monitor's ~/reset", TIMEOUT, monitor2.assert_alive)
     late: list[bool] = []
     probe.node.create_subscription(Bool, '/blade_monitor/safe',
                                    lambda m: late.append(m.data), latched_qos)

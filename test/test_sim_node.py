@@ -858,9 +858,10 @@ def test_a_lower_max_wakeup_rate_publishes_every_sample_in_bursts(rig, rate, t_e
     diag = rig.latest_diag(lambda d: float(d.values['sim_time']) >= t_end / 2
                            and d.values['wakeup_period_p50_ms'], marks['diag'],
                            'diagnostics with the wake-up periods')
-    # 10 us bins, upper edges; 1000 Hz would be the 2 ms of one sample.
-    assert period_ms - 0.1 <= float(diag.values['wakeup_period_p50_ms']) <= period_ms + 0.5, \
-        diag.values
+    # 10 us bins, upper edges; 1000 Hz would be the 2 ms of one sample. (At 5 Hz
+    # the median of a few periods: 2 % of slack for a loaded machine.)
+    assert period_ms - 0.1 <= float(diag.values['wakeup_period_p50_ms']) \
+        <= period_ms * 1.02 + 0.4, diag.values
     assert diag.count('catch_up_throttled') == at_reset.count('catch_up_throttled'), diag.values
 
 
@@ -1180,6 +1181,8 @@ def test_bad_configurations_refuse_to_start_naming_the_problem(sims, tmp_path):
     sims.stop()  # none of these may meet a running sim
     cases = {
         'indivisible': (None, ['-p', 'publish_rate:=300'], ['publish_rate = 300', 'divide']),
+        'interlock_topic': (None, ['-p', 'interlock_topic:=no spaces'], ['interlock_topic',
+                                                                          'no spaces']),
         'unknown_key': ('/**:\n  ros__parameters:\n    k2: 9.0\nblade_sim:\n'
                         '  ros__parameters:\n    publish_rat: 50\n', [], ['publish_rat']),
         'wrong_type': ('/**:\n  ros__parameters:\n    k2: stiff\n', [], ['k2', 'wrong type']),

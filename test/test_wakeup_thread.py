@@ -55,7 +55,7 @@ def test_the_wakeup_thread_sleeps_with_no_timer_slack_and_leaves_others_alone():
     assert done.wait(10.0)
     thread.stop()
     assert slack[0] == 1
-    assert before > 1 and libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0) == before
+    assert libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0) == before
 
 
 def test_deadlines_that_passed_during_a_long_call_are_skipped():

@@ -5,8 +5,8 @@
      half_length L = 1 m (rod length 2L, bead_joint limits +-L). The kinematic
      chain is base -> shaft (rotor_joint, revolute about z) -> hub (lift_joint,
      prismatic along z, at height H) -> rod -> bead (bead_joint, prismatic
-     along the rod's x axis). The frame `rod` is the co-rotating frame of the
-     reaction_wrench. -->
+     along the rod's x axis). The frame `bead` (the rod's co-rotating axes at
+     the bead, where the force acts) is the reaction_wrench's. -->
 <robot name="blade_rig">
   <material name="steel"><color rgba="0.6 0.6 0.65 1.0"/></material>
   <material name="bead"><color rgba="0.9 0.3 0.1 1.0"/></material>
