@@ -14,8 +14,6 @@ from dataclasses import dataclass
 
 from .params import RigParams
 
-STATE_NAMES = ('theta', 'x', 'xdot', 'z', 'zdot')
-
 
 @dataclass(frozen=True)
 class Coefficients:

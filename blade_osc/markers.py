@@ -17,6 +17,8 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from .dynamics import bead_position
+
 NAMESPACE = 'blade_rig'
 FRAME = 'base'  # the URDF's root: z up, the shaft on the z axis
 SHAFT, ROD, END_STOPS, BEAD, REACTION = range(5)  # marker ids
@@ -38,7 +40,7 @@ def rig_geometry(params, theta: float, x: float, z: float, r_y: float, r_z: floa
     def along_rod(s):
         return (s * cos, s * sin, hub[2])
 
-    bead = along_rod(x)
+    bead = bead_position(params, theta, x, z)
     force = (-r_y * sin, r_y * cos, r_z)
     return {'shaft': [(0.0, 0.0, 0.0), hub],
             'rod': [along_rod(-length), along_rod(length)],

@@ -28,10 +28,10 @@ import time
 from pathlib import Path
 
 from .dds import use_loopback_profile
+from .safety import LEVEL_NAMES
 from .scenarios import config_dir, load_scenario, scenario_names
 
 DEFAULT_SCENARIO = 'transient_i'  # what config/rig.yaml holds
-LEVEL_NAMES = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 UNPAUSE_RESEND_AFTER = 2.0  # s without a reply to ~/pause(false) before it is sent again
 
 
