@@ -59,7 +59,8 @@ class Emulator:
         self.command_timeout = 0.0
         self.command_timeouts = 0  # how many times it fell back to the brake
         # The safety monitor's interlock (set_interlock): while engaged the rig
-        # brakes with max_brake_torque and takes no other command.
+        # brakes with max_brake_torque and takes no command that would drive
+        # or free the shaft.
         self.interlocked = False
         self.interlock_refused = 0
         self.reset()

@@ -59,7 +59,8 @@ class Pacer:
         # (bench/timer_floor.py counts its missed slots alike).
         self.overruns = 0
         # Wake-ups whose own work (integrating and publishing) took longer
-        # than the wall time its steps stand for: the rig cannot keep this rate.
+        # than their period or their steps' wall time, whichever is longer:
+        # the rig cannot keep this rate.
         self.work_overruns = 0
         self.throttled = 0  # wake-ups that hit max_catch_up (sim time lags the wall)
         self.anchor_ns = 0

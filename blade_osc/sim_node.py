@@ -9,7 +9,7 @@ Topics (relative names, so a namespace or remapping moves them together):
   subscribes  brake_torque  std_msgs/Float64  N*m   > 0 brakes, < 0 drives
               omega_cmd     std_msgs/Float64  rad/s setpoint, tracked at max_angular_accel
               blade_monitor/interlock  std_msgs/Bool  (interlock_topic) the monitor's latch:
-                            while true, brake with max_brake_torque, refuse other commands
+                            while true, brake with max_brake_torque, refuse drive/omega
   publishes   joint_states     sensor_msgs/JointState     rotor_joint, bead_joint, lift_joint
               reaction_wrench  geometry_msgs/WrenchStamped frame `bead`: force (0, R_y, R_z)
               /clock           rosgraph_msgs/Clock         when publish_clock
@@ -92,7 +92,8 @@ SIM_PARAMETERS = {
                           'scheduling); needs CAP_SYS_NICE or an rtprio limit', (0, 99), True),
     'interlock_topic': ('blade_monitor/interlock', "the safety monitor's interlock "
                         '(std_msgs/Bool, transient local): while true the sim brakes with '
-                        'max_brake_torque and refuses every other command ("": none)', None, True),
+                        'max_brake_torque and refuses drive and omega commands ("": none)', None,
+                        True),
     'command_timeout': (0.0, 'brake with max_brake_torque when no valid command came for this '
                         'long, s of sim time (0: off)', (0.0, 1e6), False),
     'marker_rate': (20.0, 'rig_markers publications per second of wall-clock time (a view, '
@@ -422,7 +423,8 @@ class SimRig(Entities):
         if msg.data:
             self.get_logger().warning(
                 f'interlock engaged: braking with max_brake_torque = '
-                f'{self.emulator.limits.max_brake_torque:g} N*m, refusing every other command')
+                f'{self.emulator.limits.max_brake_torque:g} N*m, refusing drive and omega '
+                'commands')
         else:
             self.get_logger().info('interlock released: the brake holds until the next command')
         self._publish_diagnostics()
@@ -611,8 +613,8 @@ class SimRig(Entities):
         elif emulator.latched_at:
             status.message = f'bead on the end stop at x = {emulator.latched_at:+g} m'
         elif emulator.interlocked:
-            status.message = ('interlock engaged: braking with max_brake_torque, every other '
-                              'command refused')
+            status.message = ('interlock engaged: braking with max_brake_torque, drive and '
+                              'omega commands refused')
         elif emulator.timed_out:
             status.message = (f'command timeout: braking with max_brake_torque since no valid '
                               f'command came for {emulator.command_timeout:g} s')
