@@ -143,6 +143,17 @@ def chain_affine_steps(matrix, g, start, n_steps: int):
     return solution[0::2, 0], solution[1::2, 0]
 
 
+def exit_within_step(integrator: RigIntegrator, t_before: float, before, dt: float,
+                     length: float) -> float:
+    """How far into the step from (t_before, before) |x| reaches `length`, s.
+    Where the step found the bead outside but this re-integration still has it
+    (just) inside at the step's end (the batch solution and the stepper agree
+    to ~1e-12 m), the exit is that end: brentq needs a sign change."""
+    def beyond(h):
+        return abs(integrator.advance(t_before, before, h)[1]) - length
+    return brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE) if beyond(dt) > 0.0 else dt
+
+
 def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
              omega_law: OmegaRamp | None = None) -> Trajectory:
     """Integrate from t = 0 to t_end (or to the exit from the rod) at step dt."""
@@ -179,13 +190,7 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
         before = (theta[k - 1], x[k - 1], xdot[k - 1], z[k - 1], zdot[k - 1])
         t_before = t[k - 1]
 
-        def beyond(h):
-            return abs(integrator.advance(t_before, before, h)[1]) - params.half_length
-        # The batch solution and this stepper agree to ~1e-12 m: where the stepper
-        # still has the bead (just) inside at the step's end, the exit is that end
-        # (brentq would refuse a bracket without a sign change).
-        h_exit = (brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE) if beyond(dt) > 0.0
-                  else dt)
+        h_exit = exit_within_step(integrator, t_before, before, dt, params.half_length)
         t_exit = t_before + h_exit
         theta[k], x[k], xdot[k], z[k], zdot[k] = integrator.advance(t_before, before, h_exit)
         t[k] = t_exit
@@ -224,13 +229,7 @@ def simulate_stepping(params: RigParams, n_steps: int, dt: float,
         if abs(integrator.state[1]) < length:
             record(integrator.t, integrator.state)
             continue
-        def beyond(h):
-            return abs(integrator.advance(t_before, before, h)[1]) - length
-        # The batch solution and this stepper agree to ~1e-12 m: where the stepper
-        # still has the bead (just) inside at the step's end, the exit is that end
-        # (brentq would refuse a bracket without a sign change).
-        h_exit = (brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE) if beyond(dt) > 0.0
-                  else dt)
+        h_exit = exit_within_step(integrator, t_before, before, dt, length)
         t_exit = t_before + h_exit
         record(t_exit, integrator.advance(t_before, before, h_exit))
         break
