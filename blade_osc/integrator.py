@@ -250,8 +250,13 @@ class RigIntegrator:
 
     def reactions(self) -> tuple[float, float]:
         """(R_y, R_z) now, N (R_z normal to an inclined rod)."""
+        return self.reactions_at(self.t, self.state)
+
+    def reactions_at(self, t: float, state) -> tuple[float, float]:
+        """(R_y, R_z) at (t, state) under this integrator's command, N: with a
+        coupled shaft omega' depends on the state, so R_y = 2 m omega x' + m omega' x
+        does too."""
         if self.richer is not None:
-            return self.richer.reactions(self.t, self.state, self.omega_law, self.shaft_torque)
-        omega, omega_dot = self.omega_law.at(self.t)
-        _, x, xdot, z, _ = self.state
-        return reactions(self.coefficients, omega, omega_dot, x, xdot, z)
+            return self.richer.reactions(t, state, self.omega_law, self.shaft_torque)
+        omega, omega_dot = self.omega_law.at(t)
+        return reactions(self.coefficients, omega, omega_dot, state[1], state[2], state[3])

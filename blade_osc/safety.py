@@ -23,7 +23,6 @@ from typing import NamedTuple
 
 from scipy.optimize import brentq
 
-from .dynamics import reactions
 from .integrator import RigIntegrator
 from .omega_law import OmegaRamp, setpoint_law, torque_law
 from .params import ALL_FIELDS, RigParams, field_problem
@@ -48,6 +47,8 @@ LIMIT_PARAMETERS = {
                          '|brake_torque| commands', (1e-6, 1e6)),
     'max_angular_accel': (1.0, 'rad/s^2', 'slew rate at which omega tracks omega_cmd (the '
                           'forecast of an omega_cmd)', (1e-6, 1e6)),
+    'max_omega': (100.0, 'rad/s', 'largest |omega_cmd| the simulator takes; the forecast '
+                  'ignores larger ones, as the rig refuses them', (1e-6, 1e4)),
 }
 MONITOR_PARAMETERS = {
     'warn_fraction': (0.9, '', 'WARN from this fraction of L and of ry_limit', (0.01, 1.0)),
@@ -90,6 +91,7 @@ class MonitorConfig:
     rig: RigParams = field(default_factory=RigParams)
     max_brake_torque: float = 10.0
     max_angular_accel: float = 1.0
+    max_omega: float = 100.0
     warn_fraction: float = 0.9
     ry_limit: float = 10.0
     stale_timeout: float = 0.5
@@ -195,19 +197,25 @@ def forecast(config: MonitorConfig, state: RigState, command=None,
     exceeds ry_limit, integrating from `state` under `command`. The rig's end
     stop is not modelled: the forecast ends at the first crossing."""
     horizon = config.forecast_horizon
-    law_text = describe_command(command or ('brake_torque', config.rig.brake_torque))
+    kind, value = command or ('brake_torque', config.rig.brake_torque)
+    law_text = describe_command((kind, value))
     law = omega_law_for(config, command, state.omega, state.t)
     integrator = RigIntegrator(config.rig, step, law)
     integrator.state[:5] = [state.theta, state.x, state.xdot, state.z, state.zdot]
-    coefficients = integrator.coefficients
+    if integrator.coupled:
+        # omega is a state of a coupled shaft (couple_shaft, from the rig's
+        # last reset): under a torque it turns with the bead's reaction
+        # torque too, as in the sim, not along the uncoupled torque ramp.
+        integrator.state[5] = state.omega
+        if kind == 'brake_torque':
+            integrator.apply_brake_torque(value)
     length, ry_limit = config.rig.half_length, config.ry_limit
 
     def position_excess(t, s):
         return abs(s[1]) - length
 
     def reaction_excess(t, s):
-        omega, omega_dot = law.at(t)
-        return abs(reactions(coefficients, omega, omega_dot, s[1], s[2], s[3])[0]) - ry_limit
+        return abs(integrator.reactions_at(t, s)[0]) - ry_limit
 
     def result(time_to_limit=None, limit=None):
         return Forecast(state.t, horizon, law_text, time_to_limit, limit, integrator.step_count)
@@ -324,7 +332,9 @@ class SafetyMonitor:
         previous = self.state
         restarted = previous is not None and state.t < previous.t
         if restarted:
-            self.command = None
+            # A reset puts the rig back on the parameters' brake_torque, but
+            # keeps the interlock's brake while the latch holds.
+            self.command = self._latched_command()
             self.last_forecast = None
         frozen = (previous is not None and state.t > previous.t and state.omega != 0.0
                   and state[1:] == previous[1:])
@@ -345,12 +355,16 @@ class SafetyMonitor:
             self.first_received = now
 
     def on_command(self, topic: str, value: float) -> bool:
-        """Remember a command for the forecast; False if the rig would refuse it
-        (not finite, or a torque above max_brake_torque) and so it is ignored."""
+        """Remember a command for the forecast; False if the rig would not
+        follow it and so it is ignored: not finite, |brake_torque| above
+        max_brake_torque, |omega_cmd| above max_omega, or any command while the
+        interlock holds (the rig then brakes with max_brake_torque: a sim that
+        obeys ~/interlock refuses drives and setpoints, and this monitor
+        overrides them by re-sending its brake)."""
         if topic not in COMMAND_TOPICS:
             raise ValueError(f'unknown command topic {topic!r}')
-        if not math.isfinite(value) or (topic == 'brake_torque'
-                                        and abs(value) > self.config.max_brake_torque):
+        limit = self.config.max_brake_torque if topic == 'brake_torque' else self.config.max_omega
+        if not math.isfinite(value) or abs(value) > limit or self.interlock.latched:
             return False
         self.command = (topic, float(value))
         self._forecast_due = True
@@ -401,7 +415,7 @@ class SafetyMonitor:
     def assess(self, now: float) -> Assessment:
         """Rate everything now, and trip the interlock if it must hold."""
         reason = self.latch_condition(now)
-        tripped = bool(reason) and self.config.interlock == 'brake' and self.interlock.trip(reason)
+        tripped = bool(reason) and self.config.interlock == 'brake' and self._trip(reason)
         statuses = (self._position_status(), self._reaction_status(),
                     self._freshness_status(now), self._forecast_status())
         safe = not self.interlock.latched and all(s.level in (OK, WARN) for s in statuses)
@@ -416,9 +430,23 @@ class SafetyMonitor:
         self.interlock.release()
         reason = self.latch_condition(now)
         if reason:
-            self.interlock.trip(reason)
+            self._trip(reason)
             return False, f're-latched at once: {reason}'
         return True, 'interlock released' if was_latched else 'interlock was not latched'
+
+    def _trip(self, reason: str) -> bool:
+        """Latch the interlock. From then on the rig brakes with
+        max_brake_torque (the sim's own, the same value when both nodes read
+        one rig.yaml), and it keeps that brake after a release until a new
+        command comes: the forecast assumes it."""
+        tripped = self.interlock.trip(reason)
+        if tripped:
+            self.command = self._latched_command()
+            self._forecast_due = self.state is not None
+        return tripped
+
+    def _latched_command(self):
+        return ('brake_torque', self.config.max_brake_torque) if self.interlock.latched else None
 
     # -- statuses ------------------------------------------------------------------
     def _position_status(self) -> Status:

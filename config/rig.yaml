@@ -32,8 +32,10 @@
     friction_kinetic: 0.0  # Coulomb mu_k <= mu_s (dimensionless): mu_k*N against the sliding
     incline: 0.0  # rad; > 0 lifts the +x end of the rod: gravity adds -g*sin(incline) along it
     couple_shaft: false  # true: a torque-commanded shaft turns under the bead's reaction
-    # Commands: the simulator refuses larger ones; the monitor's interlock brakes with max_brake_torque.
+    # Commands: the simulator refuses larger ones and the monitor's forecast ignores them; the
+    # monitor's interlock brakes with max_brake_torque.
     max_brake_torque: 10.0
+    max_omega: 100.0
     max_angular_accel: 1.0
     # Simulator (blade_sim)
     integration_rate: 1000
@@ -44,7 +46,6 @@
     max_catch_up: 0.1
     max_wakeup_rate: 1000.0  # Hz of wall time; past it each wake-up publishes several samples
     realtime_priority: 0  # 1-99: SCHED_FIFO for the sim process (needs CAP_SYS_NICE); 0: default
-    max_omega: 100.0
     marker_rate: 20.0  # Hz of wall time: rig_markers for RViz/Foxglove; 0: off
     diagnostics_rate: 1.0  # Hz of wall time, besides a publication on each change of level
     marker_force_scale: 0.05  # m/N: length of the reaction arrow

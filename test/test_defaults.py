@@ -13,7 +13,7 @@ from blade_osc.sim_node import SIM_PARAMETERS, package_defaults
 def test_rig_yaml_names_every_parameter_with_the_codes_default():
     defaults = package_defaults()
     rig = RigParams()
-    # Each table on its own: both nodes declare max_brake_torque and max_angular_accel.
+    # Each table on its own: both nodes declare max_brake_torque, max_omega and max_angular_accel.
     tables = {'RigParams': {name: getattr(rig, name) for name in ALL_FIELDS},
               'SIM_PARAMETERS': {name: spec[0] for name, spec in SIM_PARAMETERS.items()},
               'OWN_PARAMETERS': {name: spec[0] for name, spec in OWN_PARAMETERS.items()}}

@@ -166,6 +166,38 @@ def test_forecast_agrees_with_simulate(x0, v0, torque):
         assert result.time_to_limit == pytest.approx(trajectory.t_exit, abs=1e-5)
 
 
+@pytest.mark.parametrize('torque', [-2.0, -3.0, -5.0])
+def test_forecast_of_a_coupled_shaft_follows_its_torque_and_reaction(torque):
+    """With couple_shaft the drive's torque also works against the bead's
+    reaction torque, so the shaft spins up slower than the uncoupled ramp and
+    the bead leaves later: the forecast integrates that (simulate() is the
+    reference), and R_y takes the coupled omega'."""
+    params = IV.replace(couple_shaft=True, brake_torque=torque)
+    trajectory = simulate(params, 3.0)
+    config = MonitorConfig(rig=params, ry_limit=1e6)  # position only
+    result = forecast(config, start_state(params))
+    assert result.limit == 'position'
+    assert result.time_to_limit == pytest.approx(trajectory.t_exit, abs=1e-6)
+    uncoupled = simulate(params.replace(couple_shaft=False), 3.0).t_exit
+    assert trajectory.t_exit - uncoupled > 0.1  # what the forecast assumed before
+
+
+@pytest.mark.parametrize('torque', [-3.0, -5.0])
+def test_forecast_of_a_coupled_shafts_reaction_limit(torque):
+    """A limit halfway between |R_y| at the start (6 N) and its peak before
+    the exit: the forecast's crossing lies in the 1 ms sample interval where
+    simulate() passes it."""
+    params = IV.replace(couple_shaft=True, brake_torque=torque)
+    trajectory = simulate(params, 3.0)
+    start, peak = abs(float(trajectory.R_y[0])), float(np.max(np.abs(trajectory.R_y)))
+    assert peak > start + 1.0
+    limit = 0.5 * (start + peak)
+    i = int(np.argmax(np.abs(trajectory.R_y) > limit))
+    result = forecast(MonitorConfig(rig=params, ry_limit=limit), start_state(params))
+    assert result.limit == 'reaction'
+    assert trajectory.t[i - 1] - 1e-9 <= result.time_to_limit <= trajectory.t[i] + 1e-9
+
+
 # -- the monitor and its interlock ----------------------------------------------------------
 
 def fed(monitor: SafetyMonitor, now: float, x: float = 0.1, r_y: float = 1.0,
@@ -270,8 +302,34 @@ def test_commands_feed_the_forecast_and_refused_ones_are_ignored():
     assert monitor.command == ('brake_torque', 10.0)
     assert monitor.on_command('omega_cmd', 4.0)
     assert monitor.update_forecast().law == 'omega_cmd 4 rad/s'
+    assert not monitor.on_command('omega_cmd', -100.5)  # the rig refuses it: above max_omega
+    assert monitor.command == ('omega_cmd', 4.0)
+    monitor.set_config(monitor.config.replace(max_omega=200.0))
+    assert monitor.on_command('omega_cmd', -100.5)
     with pytest.raises(ValueError):
         monitor.on_command('thrust', 1.0)
+
+
+def test_while_latched_the_forecast_assumes_the_interlocks_brake():
+    """The rig brakes with max_brake_torque while the interlock holds (a sim
+    that obeys ~/interlock refuses drives and setpoints), through a reset of
+    the rig, and after the release until a new command."""
+    monitor = fed(SafetyMonitor(MonitorConfig(rig=IV)), 0.0, t=0.5)
+    assert monitor.on_command('omega_cmd', 8.0)
+    assert monitor.update_forecast().law == 'omega_cmd 8 rad/s'
+    monitor.on_reaction(0.0, 11.0)  # above ry_limit: trips
+    assert monitor.assess(0.0).tripped
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'
+    assert not monitor.on_command('omega_cmd', 8.0)
+    assert not monitor.on_command('brake_torque', -1.0)
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'
+    assert monitor.on_joint_state(0.1, RigState(0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 3.0))  # reset
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'
+    monitor.on_reaction(0.1, 1.0)
+    assert monitor.reset_interlock(0.1)[0]
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'  # kept after the release
+    assert monitor.on_command('omega_cmd', 8.0)
+    assert monitor.update_forecast().law == 'omega_cmd 8 rad/s'
 
 
 def test_sim_time_going_back_is_a_reset_of_the_rig():
