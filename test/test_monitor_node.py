@@ -328,14 +328,20 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         assert {j[2] for j in after} == {0.0}, 'omega_cmd overrode the interlock'
         assert probe.sim_values['mode'] == 'interlock', probe.sim_values
 
-        # -- ~/reset while the bead sits on the end stop: re-latched at once
-        response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both)
+        # -- ~/reset while the bead sits on the end stop: re-latched at once. The
+        # first call to this server: resent if its reply is lost (call_service),
+        # which re-latches again and answers the same.
+        response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both,
+                              idempotent=True)
         assert not response.success and response.message.startswith('re-latched at once'), \
             response
         assert 'bead position ERROR' in response.message
 
         # -- reset the sim: the bead is back inside, still braked; then ~/reset releases
-        assert probe.call(Trigger, '/blade_sim/reset', Trigger.Request(), both).success
+        # Resent if the reply is lost: a second reset right after the first puts the
+        # same initial state back, and what follows reads the samples after the last.
+        assert probe.call(Trigger, '/blade_sim/reset', Trigger.Request(), both,
+                          idempotent=True).success
         probe.wait_for(lambda: [j for j in since_reset(probe.joints) if j[2] == 0.0],
                        'the shaft braked to rest after the sim reset', TIMEOUT, both)
         probe.wait_for(lambda: probe.last(POSITION)[0] == OK and probe.last(FORECAST)[2].get(
