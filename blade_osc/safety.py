@@ -203,10 +203,10 @@ def forecast(config: MonitorConfig, state: RigState, command=None,
     integrator = RigIntegrator(config.rig, step, law)
     integrator.state[:5] = [state.theta, state.x, state.xdot, state.z, state.zdot]
     if integrator.coupled:
-        # omega is a state of a coupled shaft (couple_shaft, from the rig's
-        # last reset): under a torque it turns with the bead's reaction
-        # torque too, as in the sim, not along the uncoupled torque ramp.
-        integrator.state[5] = state.omega
+        # omega is a state of a coupled shaft: under a torque it turns with
+        # the bead's reaction torque too, as in the sim, not along the
+        # uncoupled torque ramp (the integrator starts it at the law's omega,
+        # which is state.omega).
         if kind == 'brake_torque':
             integrator.apply_brake_torque(value)
     length, ry_limit = config.rig.half_length, config.ry_limit
@@ -309,6 +309,9 @@ class SafetyMonitor:
         self.command = None  # (topic, value) last seen; None: the parameters' brake_torque
         self.last_forecast: Forecast | None = None
         self._forecast_due = False
+        # The sim takes a new couple_shaft at its next ~/reset only, so the
+        # forecast does too (on_joint_state sees the reset).
+        self.couple_shaft = config.rig.couple_shaft
 
     def config_problem(self, config: MonitorConfig) -> str | None:
         """Why the monitor refuses to switch to `config` now, or None."""
@@ -323,6 +326,8 @@ class SafetyMonitor:
         if problem:
             raise ValueError(problem)
         self.config = config
+        if self.interlock.latched:
+            self.command = self._latched_command()  # the brake the node now re-sends
         self._forecast_due = self.state is not None
 
     # -- inputs ------------------------------------------------------------
@@ -335,6 +340,7 @@ class SafetyMonitor:
             # A reset puts the rig back on the parameters' brake_torque, but
             # keeps the interlock's brake while the latch holds.
             self.command = self._latched_command()
+            self.couple_shaft = self.config.rig.couple_shaft
             self.last_forecast = None
         frozen = (previous is not None and state.t > previous.t and state.omega != 0.0
                   and state[1:] == previous[1:])
@@ -372,8 +378,11 @@ class SafetyMonitor:
 
     def update_forecast(self) -> Forecast | None:
         """Re-run the forecast if the state or the command changed since the last."""
-        if self._forecast_due and self.state is not None and self.config.forecast_horizon > 0.0:
-            self.last_forecast = forecast(self.config, self.state, self.command)
+        config = self.config
+        if self._forecast_due and self.state is not None and config.forecast_horizon > 0.0:
+            if config.rig.couple_shaft != self.couple_shaft:
+                config = config.replace(couple_shaft=self.couple_shaft)
+            self.last_forecast = forecast(config, self.state, self.command)
         elif self.config.forecast_horizon == 0.0:
             self.last_forecast = None
         self._forecast_due = False

@@ -322,14 +322,39 @@ def test_while_latched_the_forecast_assumes_the_interlocks_brake():
     assert monitor.update_forecast().law == 'brake_torque 10 N*m'
     assert not monitor.on_command('omega_cmd', 8.0)
     assert not monitor.on_command('brake_torque', -1.0)
+    assert not monitor.on_command('brake_torque', 2.0)  # a brake the sim takes but does not apply
     assert monitor.update_forecast().law == 'brake_torque 10 N*m'
+    monitor.set_config(monitor.config.replace(max_brake_torque=8.0))  # the node re-sends 8 now
+    assert monitor.update_forecast().law == 'brake_torque 8 N*m'
     assert monitor.on_joint_state(0.1, RigState(0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 3.0))  # reset
-    assert monitor.update_forecast().law == 'brake_torque 10 N*m'
+    assert monitor.update_forecast().law == 'brake_torque 8 N*m'
+    assert not monitor.reset_interlock(0.1)[0]  # R_y still above the limit: re-latched
+    assert monitor.update_forecast().law == 'brake_torque 8 N*m'
     monitor.on_reaction(0.1, 1.0)
     assert monitor.reset_interlock(0.1)[0]
-    assert monitor.update_forecast().law == 'brake_torque 10 N*m'  # kept after the release
+    assert monitor.update_forecast().law == 'brake_torque 8 N*m'  # kept after the release
     assert monitor.on_command('omega_cmd', 8.0)
     assert monitor.update_forecast().law == 'omega_cmd 8 rad/s'
+    # Released: a reset of the rig puts it back on the parameters' torque.
+    assert not monitor.on_joint_state(0.2, RigState(0.3, 0.0, 0.1, 0.0, 0.0, 0.0, 3.0))
+    assert monitor.on_joint_state(0.3, RigState(0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 3.0))
+    assert monitor.command is None
+    assert monitor.update_forecast().law == 'brake_torque -0.3 N*m'
+
+
+def test_couple_shaft_set_live_reaches_the_forecast_at_the_rigs_reset():
+    """The sim takes couple_shaft at its next ~/reset; so does the forecast."""
+    drive = IV.replace(brake_torque=-3.0)
+    monitor = SafetyMonitor(MonitorConfig(rig=drive, ry_limit=1e6))
+    monitor.on_joint_state(0.0, start_state(drive, t=0.5))
+    uncoupled = monitor.update_forecast().time_to_limit
+    assert uncoupled == pytest.approx(simulate(drive, 3.0).t_exit, abs=1e-6)
+    monitor.set_config(monitor.config.replace(couple_shaft=True))
+    assert monitor.update_forecast().time_to_limit == uncoupled
+    assert monitor.on_joint_state(0.1, start_state(drive))  # the rig's reset
+    coupled = simulate(drive.replace(couple_shaft=True), 3.0).t_exit
+    assert monitor.update_forecast().time_to_limit == pytest.approx(coupled, abs=1e-6)
+    assert coupled - uncoupled > 0.1
 
 
 def test_sim_time_going_back_is_a_reset_of_the_rig():
