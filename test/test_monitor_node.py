@@ -330,7 +330,7 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
 
         # -- ~/reset while the bead sits on the end stop: re-latched at once. The
         # first call to this server: resent if its reply is lost (call_service),
-        # which re-latches again and answers the same.
+        # which re-latches again (one more trip) and answers the same.
         response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both,
                               idempotent=True)
         assert not response.success and response.message.startswith('re-latched at once'), \
@@ -338,7 +338,7 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         assert 'bead position ERROR' in response.message
 
         # -- reset the sim: the bead is back inside, still braked; then ~/reset releases
-        # Resent if the reply is lost: a second reset right after the first puts the
+        # Resent if the reply is lost: a second reset (RESEND_AFTER later) puts the
         # same initial state back, and what follows reads the samples after the last.
         assert probe.call(Trigger, '/blade_sim/reset', Trigger.Request(), both,
                           idempotent=True).success
