@@ -49,6 +49,9 @@ LIMIT_PARAMETERS = {
                           'forecast of an omega_cmd)', (1e-6, 1e6)),
     'max_omega': (100.0, 'rad/s', 'largest |omega_cmd| the simulator takes; the forecast '
                   'ignores larger ones, as the rig refuses them', (1e-6, 1e4)),
+    'command_timeout': (0.0, 's', "the simulator's: it brakes with max_brake_torque when no valid "
+                        'command came for this long in sim time, and the forecast assumes it '
+                        '(0: off)', (0.0, 1e6)),
 }
 MONITOR_PARAMETERS = {
     'warn_fraction': (0.9, '', 'WARN from this fraction of L and of ry_limit', (0.01, 1.0)),
@@ -92,6 +95,7 @@ class MonitorConfig:
     max_brake_torque: float = 10.0
     max_angular_accel: float = 1.0
     max_omega: float = 100.0
+    command_timeout: float = 0.0
     warn_fraction: float = 0.9
     ry_limit: float = 10.0
     stale_timeout: float = 0.5
@@ -192,13 +196,25 @@ class Forecast:
 
 
 def forecast(config: MonitorConfig, state: RigState, command=None,
-             step: float = FORECAST_STEP) -> Forecast:
+             step: float = FORECAST_STEP, brake_from: float | None = None) -> Forecast:
     """Whether and when, within forecast_horizon, |x| reaches L or |R_y|
-    exceeds ry_limit, integrating from `state` under `command`. The rig's end
-    stop is not modelled: the forecast ends at the first crossing."""
+    exceeds ry_limit, integrating from `state` under `command`, and from sim
+    time `brake_from` on (the sim's command timeout; None: never) under the
+    brake at max_brake_torque, from the first step that starts at or after
+    it. The rig's end stop is not modelled: the forecast ends at the first
+    crossing."""
     horizon = config.forecast_horizon
+    brake = ('brake_torque', config.max_brake_torque)
+    timed_out = brake_from is not None and brake_from <= state.t
+    if timed_out:
+        command, brake_from = brake, None  # the rig brakes already
     kind, value = command or ('brake_torque', config.rig.brake_torque)
     law_text = describe_command((kind, value))
+    if timed_out:
+        law_text += ' (command timeout)'
+    elif brake_from is not None:
+        law_text += (f', then {describe_command(brake)} from t = {brake_from:.3f} s '
+                     '(command timeout)')
     law = omega_law_for(config, command, state.omega, state.t)
     integrator = RigIntegrator(config.rig, step, law)
     integrator.state[:5] = [state.theta, state.x, state.xdot, state.z, state.zdot]
@@ -227,6 +243,9 @@ def forecast(config: MonitorConfig, state: RigState, command=None,
     if reaction_excess(state.t, start) > 0.0:
         return result(0.0, 'reaction')
     for _ in range(math.ceil(horizon / step - 1e-9)):
+        if brake_from is not None and integrator.t >= brake_from:
+            integrator.apply_brake_torque(config.max_brake_torque)
+            brake_from = None
         t_before, before = integrator.t, tuple(integrator.state)
         if integrator.step():
             break  # diverged without crossing: cannot happen for a finite horizon
@@ -312,6 +331,10 @@ class SafetyMonitor:
         # The sim takes a new couple_shaft at its next ~/reset only, so the
         # forecast does too (on_joint_state sees the reset).
         self.couple_shaft = config.rig.couple_shaft
+        # Sim time the sim's command timeout counts from: its last valid
+        # command (as seen here, at the latest state's time) or reset (t = 0).
+        # None: a command came before any state.
+        self.command_at: float | None = 0.0
 
     def config_problem(self, config: MonitorConfig) -> str | None:
         """Why the monitor refuses to switch to `config` now, or None."""
@@ -341,11 +364,14 @@ class SafetyMonitor:
             # keeps the interlock's brake while the latch holds.
             self.command = self._latched_command()
             self.couple_shaft = self.config.rig.couple_shaft
+            self.command_at = 0.0
             self.last_forecast = None
         frozen = (previous is not None and state.t > previous.t and state.omega != 0.0
                   and state[1:] == previous[1:])
         self.frozen_samples = self.frozen_samples + 1 if frozen else 0
         self.state = state
+        if self.command_at is None:
+            self.command_at = state.t
         if not frozen:
             self._received('joint_states', now)
             self._forecast_due = True
@@ -373,6 +399,7 @@ class SafetyMonitor:
         if not math.isfinite(value) or abs(value) > limit or self.interlock.latched:
             return False
         self.command = (topic, float(value))
+        self.command_at = self.state.t if self.state is not None else None
         self._forecast_due = True
         return True
 
@@ -382,7 +409,12 @@ class SafetyMonitor:
         if self._forecast_due and self.state is not None and config.forecast_horizon > 0.0:
             if config.rig.couple_shaft != self.couple_shaft:
                 config = config.replace(couple_shaft=self.couple_shaft)
-            self.last_forecast = forecast(config, self.state, self.command)
+            brake_from = None
+            # Under the interlock's brake (latched, or kept after the release)
+            # a timeout would brake the same.
+            if config.command_timeout > 0.0 and self.command != self._brake_command():
+                brake_from = (self.command_at or 0.0) + config.command_timeout
+            self.last_forecast = forecast(config, self.state, self.command, brake_from=brake_from)
         elif self.config.forecast_horizon == 0.0:
             self.last_forecast = None
         self._forecast_due = False
@@ -454,8 +486,11 @@ class SafetyMonitor:
             self._forecast_due = self.state is not None
         return tripped
 
+    def _brake_command(self):
+        return ('brake_torque', self.config.max_brake_torque)
+
     def _latched_command(self):
-        return ('brake_torque', self.config.max_brake_torque) if self.interlock.latched else None
+        return self._brake_command() if self.interlock.latched else None
 
     # -- statuses ------------------------------------------------------------------
     def _position_status(self) -> Status:

@@ -37,6 +37,7 @@
     max_brake_torque: 10.0
     max_omega: 100.0
     max_angular_accel: 1.0
+    command_timeout: 0.0  # s of sim time: the sim brakes with max_brake_torque after it; 0: off
     # Simulator (blade_sim)
     integration_rate: 1000
     publish_rate: 100
@@ -52,7 +53,6 @@
     end_stop: halt
     restitution: 0.5
     duration: 0.0
-    command_timeout: 0.0  # s of sim time; 0: off
     interlock_topic: blade_monitor/interlock  # the monitor's ~/interlock, obeyed; "": none
     # Fault injection (what is published only; the integrator's truth is untouched)
     fault_freeze: false

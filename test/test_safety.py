@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from blade_osc import load_scenario, RigParams
+from blade_osc.emulator import Emulator, Limits
 from blade_osc.omega_law import setpoint_law, torque_law
 from blade_osc.safety import (ERROR, OK, STALE, STATUS_NAMES, WARN, MonitorConfig, RigState,
                               SafetyMonitor, forecast, freshness_level, OWN_PARAMETERS,
@@ -196,6 +197,52 @@ def test_forecast_of_a_coupled_shafts_reaction_limit(torque):
     result = forecast(MonitorConfig(rig=params, ry_limit=limit), start_state(params))
     assert result.limit == 'reaction'
     assert trajectory.t[i - 1] - 1e-9 <= result.time_to_limit <= trajectory.t[i] + 1e-9
+
+
+@pytest.mark.parametrize('timeout', [0.3, 0.5, 0.6])
+def test_forecast_under_the_sims_command_timeout(timeout):
+    """The sim brakes with max_brake_torque once no command came for
+    command_timeout: a drive that would throw the bead out at 0.720 s is
+    braked in time at 0.3 s, later at 0.5 and 0.6 s. The forecast agrees with
+    the emulator (the sim's core at its 1 ms steps) on whether and when."""
+    emulator = Emulator(IV, 1e-3, Limits())
+    emulator.set_command_timeout(timeout)
+    assert emulator.command_brake_torque(-3.0) is None
+    emulator.advance(2000)
+    assert emulator.timed_out_at == pytest.approx(timeout)
+    config = MonitorConfig(rig=IV, ry_limit=1e6, command_timeout=timeout)
+    result = forecast(config, start_state(IV), ('brake_torque', -3.0), brake_from=timeout)
+    assert result.law == (f'brake_torque -3 N*m, then brake_torque 10 N*m from t = '
+                          f'{timeout:.3f} s (command timeout)')
+    if emulator.t_end_stop is None:
+        assert result.limit is None
+    else:
+        assert result.limit == 'position'
+        assert result.time_to_limit == pytest.approx(emulator.t_end_stop, abs=1e-6)
+    untimed = forecast(config, start_state(IV), ('brake_torque', -3.0)).time_to_limit
+    assert untimed == pytest.approx(0.7202, abs=1e-4) and (
+        emulator.t_end_stop is None or emulator.t_end_stop - untimed > 0.009)
+
+
+def test_the_monitor_counts_the_command_timeout_from_the_last_command_or_reset():
+    config = MonitorConfig(rig=IV, command_timeout=0.5)
+    monitor = fed(SafetyMonitor(config), 0.0, t=0.2)
+    assert monitor.update_forecast().law.endswith('then brake_torque 10 N*m from t = 0.500 s '
+                                                  '(command timeout)')  # from the start
+    assert monitor.on_command('omega_cmd', 4.0)
+    assert monitor.update_forecast().law == ('omega_cmd 4 rad/s, then brake_torque 10 N*m from '
+                                             't = 0.700 s (command timeout)')
+    fed(monitor, 0.1, x=0.2, t=0.8)  # a new state (a repeated one counts as frozen)
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m (command timeout)'
+    monitor.on_reaction(0.1, 11.0)  # trips: the interlock's brake, no timeout to add
+    assert monitor.assess(0.1).tripped
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'
+    fed(monitor, 0.2, x=0.3, t=0.9)
+    assert monitor.reset_interlock(0.2)[0]
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'  # kept after the release
+    assert monitor.on_joint_state(0.3, start_state(IV))  # the rig's reset: from t = 0
+    assert monitor.update_forecast().law == ('brake_torque -0.3 N*m, then brake_torque 10 N*m '
+                                             'from t = 0.500 s (command timeout)')
 
 
 # -- the monitor and its interlock ----------------------------------------------------------
