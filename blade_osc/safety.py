@@ -243,7 +243,8 @@ def forecast(config: MonitorConfig, state: RigState, command=None,
     if reaction_excess(state.t, start) > 0.0:
         return result(0.0, 'reaction')
     for _ in range(math.ceil(horizon / step - 1e-9)):
-        if brake_from is not None and integrator.t >= brake_from:
+        # (1e-9 s: a brake_from on the step grid is not missed by rounding)
+        if brake_from is not None and integrator.t >= brake_from - 1e-9:
             integrator.apply_brake_torque(config.max_brake_torque)
             brake_from = None
         t_before, before = integrator.t, tuple(integrator.state)
