@@ -859,8 +859,10 @@ def test_a_lower_max_wakeup_rate_publishes_every_sample_in_bursts(rig, rate, t_e
                            and d.values['wakeup_period_p50_ms'], marks['diag'],
                            'diagnostics with the wake-up periods')
     # 10 us bins, upper edges; 1000 Hz would be the 2 ms of one sample. (At 5 Hz
-    # the median of a few periods: 2 % of slack for a loaded machine.)
-    assert period_ms - 0.1 <= float(diag.values['wakeup_period_p50_ms']) \
+    # the median of a few periods: 2 % of slack either way for a loaded machine,
+    # where a period after a late wake-up is short by that lateness: 199.87 ms
+    # was seen in CI.)
+    assert period_ms * 0.98 - 0.1 <= float(diag.values['wakeup_period_p50_ms']) \
         <= period_ms * 1.02 + 0.4, diag.values
     assert diag.count('catch_up_throttled') == at_reset.count('catch_up_throttled'), diag.values
 
