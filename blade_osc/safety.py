@@ -167,6 +167,11 @@ def describe_command(command) -> str:
     return f'{kind} {value:g} ' + ('N*m' if kind == 'brake_torque' else 'rad/s')
 
 
+def brake_command(config: MonitorConfig) -> tuple[str, float]:
+    """The brake the rig falls back to (interlock, command timeout)."""
+    return ('brake_torque', config.max_brake_torque)
+
+
 def omega_law_for(config: MonitorConfig, command, omega: float, t: float) -> OmegaRamp:
     """The omega law from (t, omega) on under `command` ((topic, value), or None:
     the parameters' brake_torque, which the rig runs until its first command).
@@ -204,7 +209,7 @@ def forecast(config: MonitorConfig, state: RigState, command=None,
     it. The rig's end stop is not modelled: the forecast ends at the first
     crossing."""
     horizon = config.forecast_horizon
-    brake = ('brake_torque', config.max_brake_torque)
+    brake = brake_command(config)
     timed_out = brake_from is not None and brake_from <= state.t
     if timed_out:
         command, brake_from = brake, None  # the rig brakes already
@@ -334,7 +339,7 @@ class SafetyMonitor:
         self.couple_shaft = config.rig.couple_shaft
         # Sim time the sim's command timeout counts from: its last valid
         # command (as seen here, at the latest state's time) or reset (t = 0).
-        # None: a command came before any state.
+        # None: a command came before any state (the first state's time then).
         self.command_at: float | None = 0.0
 
     def config_problem(self, config: MonitorConfig) -> str | None:
@@ -413,8 +418,8 @@ class SafetyMonitor:
             brake_from = None
             # Under the interlock's brake (latched, or kept after the release)
             # a timeout would brake the same.
-            if config.command_timeout > 0.0 and self.command != self._brake_command():
-                brake_from = (self.command_at or 0.0) + config.command_timeout
+            if config.command_timeout > 0.0 and self.command != brake_command(config):
+                brake_from = self.command_at + config.command_timeout
             self.last_forecast = forecast(config, self.state, self.command, brake_from=brake_from)
         elif self.config.forecast_horizon == 0.0:
             self.last_forecast = None
@@ -487,11 +492,8 @@ class SafetyMonitor:
             self._forecast_due = self.state is not None
         return tripped
 
-    def _brake_command(self):
-        return ('brake_torque', self.config.max_brake_torque)
-
     def _latched_command(self):
-        return self._brake_command() if self.interlock.latched else None
+        return brake_command(self.config) if self.interlock.latched else None
 
     # -- statuses ------------------------------------------------------------------
     def _position_status(self) -> Status:

@@ -220,7 +220,8 @@ def test_forecast_under_the_sims_command_timeout(timeout):
         assert result.limit == 'position'
         assert result.time_to_limit == pytest.approx(emulator.t_end_stop, abs=1e-6)
     untimed = forecast(config, start_state(IV), ('brake_torque', -3.0)).time_to_limit
-    assert untimed == pytest.approx(0.7202, abs=1e-4) and (
+    drive = simulate(IV, 3.0, omega_law=torque_law(IV.omega0, -3.0, IV.shaft_inertia)).t_exit
+    assert untimed == pytest.approx(drive, abs=1e-6) and (
         emulator.t_end_stop is None or emulator.t_end_stop - untimed > 0.009)
 
 
