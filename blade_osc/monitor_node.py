@@ -8,6 +8,9 @@ Topics (relative names, like the simulator's; reliable, depth 10):
               reaction_wrench  geometry_msgs/WrenchStamped R_y = force.y
               brake_torque     std_msgs/Float64            commands, for the forecast's omega law
               omega_cmd        std_msgs/Float64
+              blade_sim/interlocked  std_msgs/Bool  (rig_interlock_topic) transient local: a
+                               latch the sim obeys before this monitor has latched or been
+                               reset is its predecessor's, and this monitor takes it over
   publishes   /diagnostics     diagnostic_msgs/DiagnosticArray  1 Hz and at once on a level change
               ~/safe           std_msgs/Bool  transient local, depth 1: on every change; false
                                until fresh data arrives, and while anything is ERROR or STALE
@@ -37,6 +40,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -51,6 +55,13 @@ from .scenarios import config_dir, read_ros_parameters
 from .sim_node import HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS
 
 NODE_NAME = 'blade_monitor'
+# The node's own parameters besides MonitorConfig's: (default, description, bounds, read-only).
+TOPIC_PARAMETERS = {
+    'rig_interlock_topic': ('blade_sim/interlocked', "the sim's report of the interlock it "
+                            'obeys (std_msgs/Bool, transient local): a latch a previous monitor '
+                            'left is taken over, reported and released by ~/reset ("": none)',
+                            None, True),
+}
 TICK_PERIOD = 0.1  # s, steady: forecast, freshness, and the latched brake re-sent at 10 Hz
 DIAGNOSTICS_PERIOD = 1.0  # s, steady
 
@@ -109,6 +120,12 @@ class MonitorSteps(Entities):
         own(self.create_subscription(Float64, 'omega_cmd',
                                      lambda msg: self._on_command('omega_cmd', msg.data),
                                      reliable))
+        topic = self.get_parameter('rig_interlock_topic').value
+        if topic:
+            try:
+                own(self.create_subscription(Bool, topic, self._on_rig_interlock, latched))
+            except InvalidTopicNameException as error:
+                raise ConfigError(f'rig_interlock_topic = {topic!r}: {error}') from None
         own(self.create_service(Trigger, '~/reset', self._on_reset))
         if not getattr(self, '_parameter_callbacks_added', False):
             self.add_on_set_parameters_callback(self._check_parameters)
@@ -146,7 +163,9 @@ class MonitorSteps(Entities):
         specs.update({name: (defaults.get(name, value),
                              f'{description}, {unit}' if unit else description, bounds, False)
                       for name, (value, unit, description, bounds) in OWN_PARAMETERS.items()})
-        self._names = list(specs)
+        self._names = list(specs)  # MonitorConfig's
+        specs.update({name: (defaults.get(name, value), *rest)
+                      for name, (value, *rest) in TOPIC_PARAMETERS.items()})
         declare_checked(self, specs, known_elsewhere=set(defaults))
 
     def _changed_config(self, changes) -> MonitorConfig:
@@ -192,6 +211,14 @@ class MonitorSteps(Entities):
     def _on_reaction(self, msg: WrenchStamped) -> None:
         self.core.on_reaction(time.monotonic(), msg.wrench.force.y)
         self._evaluate()
+
+    def _on_rig_interlock(self, msg: Bool) -> None:
+        if self.core.on_rig_interlock(bool(msg.data)):
+            self.get_logger().error(
+                f'interlock latched: {self.core.interlock.reason}; braking with '
+                f'{self.core.config.max_brake_torque:g} N*m until ~/reset')
+            self._brake()
+            self._evaluate(publish=True)
 
     def _on_command(self, topic: str, value: float) -> None:
         self.core.on_command(topic, value)

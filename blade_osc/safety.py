@@ -341,6 +341,9 @@ class SafetyMonitor:
         # command (as seen here, at the latest state's time) or reset (t = 0).
         # None: a command came before any state (the first state's time then).
         self.command_at: float | None = 0.0
+        # Whether this monitor has latched or been reset yet: until then a
+        # latch the rig reports is a previous monitor's (on_rig_interlock).
+        self.interlock_decided = False
 
     def config_problem(self, config: MonitorConfig) -> str | None:
         """Why the monitor refuses to switch to `config` now, or None."""
@@ -409,6 +412,19 @@ class SafetyMonitor:
         self._forecast_due = True
         return True
 
+    def on_rig_interlock(self, engaged: bool) -> bool:
+        """The rig's own report of its interlock (the sim's ~/interlocked).
+        Engaged before this monitor has latched or been reset, it is a latch
+        a previous monitor left: take it over, so that this monitor reports it
+        latched, its forecast assumes the brake, and its ~/reset releases it,
+        as a restarted panel shows a safety relay's latch. After that the
+        rig's latch is this monitor's own: a report sent before a ~/reset and
+        delivered after it must not latch again. With interlock 'none' this
+        monitor latches nothing. True if the latch was taken over."""
+        if not engaged or self.interlock_decided or self.config.interlock != 'brake':
+            return False
+        return self._trip('the rig was already interlocked (a previous monitor\'s latch)')
+
     def update_forecast(self) -> Forecast | None:
         """Re-run the forecast if the state or the command changed since the last."""
         config = self.config
@@ -471,6 +487,9 @@ class SafetyMonitor:
     def reset_interlock(self, now: float) -> tuple[bool, str]:
         """Release the interlock; it re-latches at once if its condition holds.
         Returns (released, message)."""
+        # The node publishes the latch after a reset whatever it is: from now
+        # on the rig's latch is this monitor's.
+        self.interlock_decided = True
         if self.config.interlock == 'none':
             return True, 'interlock is none: nothing to release'
         was_latched = self.interlock.latched
@@ -488,6 +507,7 @@ class SafetyMonitor:
         command comes: the forecast assumes it."""
         tripped = self.interlock.trip(reason)
         if tripped:
+            self.interlock_decided = True
             self.command = self._latched_command()
             self._forecast_due = self.state is not None
         return tripped

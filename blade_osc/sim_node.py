@@ -14,6 +14,9 @@ Topics (relative names, so a namespace or remapping moves them together):
               reaction_wrench  geometry_msgs/WrenchStamped frame `bead`: force (0, R_y, R_z)
               /clock           rosgraph_msgs/Clock         when publish_clock
               /diagnostics     diagnostic_msgs/DiagnosticArray  diagnostics_rate Hz and on a level change
+              ~/interlocked    std_msgs/Bool  transient local, depth 1: whether the sim is
+                               obeying an interlock now, on activation and on every change
+                               (a restarted monitor takes over a latch left by its predecessor)
               rig_markers      visualization_msgs/MarkerArray  frame `base`, marker_rate Hz
 Services: ~/reset (Trigger), ~/pause (SetBool), ~/step (Trigger, only while paused).
 The README documents the parameters, efforts, QoS and what applies when.
@@ -244,6 +247,11 @@ class SimRig(Entities):
             except InvalidTopicNameException as error:
                 raise ConfigError(f'interlock_topic = {get("interlock_topic")!r}: {error}') \
                     from None
+        # What the sim obeys now, for a monitor started after a latch that its
+        # predecessor left (it has no other way to learn of it).
+        self.interlocked_pub = self._publisher(
+            Bool, '~/interlocked', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                              durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._own(self.create_service(Trigger, '~/reset', self._on_reset))
         self._own(self.create_service(SetBool, '~/pause', self._on_pause))
         self._own(self.create_service(Trigger, '~/step', self._on_step))
@@ -276,6 +284,8 @@ class SimRig(Entities):
             self.markers_timer = self.create_timer(1.0 / self._value('marker_rate'),
                                                    self._publish_markers, clock=steady)
         self.active = True
+        # A lifecycle publisher dropped whatever came while inactive.
+        self.interlocked_pub.publish(Bool(data=self.emulator.interlocked))
         self._start_pacer()
         if not self.paused and self._published_step != self.emulator.step_count:
             self._publish_state()
@@ -427,6 +437,7 @@ class SimRig(Entities):
                 'commands')
         else:
             self.get_logger().info('interlock released: the brake holds until the next command')
+        self.interlocked_pub.publish(Bool(data=self.emulator.interlocked))
         self._publish_diagnostics()
 
     def _log_refusal(self, reason: str | None) -> None:

@@ -65,3 +65,4 @@
     stale_timeout: 0.5
     interlock: brake
     forecast_horizon: 2.0
+    rig_interlock_topic: blade_sim/interlocked  # the sim's ~/interlocked: a latch left is taken over

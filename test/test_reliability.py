@@ -46,8 +46,8 @@ def level_of(value) -> int:
     return value[0] if isinstance(value, bytes) else value
 
 
-OK, WARN, STALE = (level_of(DiagnosticStatus.OK), level_of(DiagnosticStatus.WARN),
-                   level_of(DiagnosticStatus.STALE))
+OK, WARN, ERROR, STALE = (level_of(DiagnosticStatus.OK), level_of(DiagnosticStatus.WARN),
+                          level_of(DiagnosticStatus.ERROR), level_of(DiagnosticStatus.STALE))
 RIG = RigParams()  # config/rig.yaml is transient I: the defaults
 
 
@@ -459,26 +459,30 @@ def test_sim_and_monitor_killed_and_restarted(probe, processes, tmp_path):
     t_kill = clock_s(probe)
     wait_until(lambda: clock_s(probe) >= t_kill + 1.0, '1 s of sim time without the monitor',
                TIMEOUT, sim2.assert_alive)
-    # -- a restarted monitor resumes; a late joiner is served the current ~/safe
-    mark, diag_mark = len(safe), len(probe.statuses(FORECAST))
+    # -- a restarted monitor takes over the latch the sim still obeys (the
+    # sim's ~/interlocked), and releases it on its ~/reset; a late joiner is
+    # served the current ~/safe
+    diag_mark = len(probe.statuses(FORECAST))
     monitor2 = processes.start(NodeProcess('monitor_node', ['--ros-args'],
                                            tmp_path / 'monitor2.log'))
-    # Only the new monitor publishes now. Its first False (no data yet) is
-    # usually replaced before this subscription matches: depth 1 serves the latest.
-    wait_until(lambda: safe[mark:] and safe[-1] is True
-               and len(probe.statuses(FORECAST)) > diag_mark,
-               "the restarted monitor's ~/safe true and its diagnostics", STARTUP_TIMEOUT,
+    wait_until(lambda: len(probe.statuses(FORECAST)) > diag_mark
+               and probe.last_status(FORECAST)[2]['interlock_latched'] == 'true',
+               'the restarted monitor reports the latch it took over', STARTUP_TIMEOUT,
                monitor2.assert_alive)
-    assert probe.last_status(FORECAST)[2]['interlock_latched'] == 'false'
-    assert probe.last_status(FRESHNESS)[0] == OK
-    # The new monitor has not released its predecessor's latch; its ~/reset does.
-    time.sleep(1.5)  # the sim's 1 Hz diagnostics
+    forecast_level, forecast_message, _ = probe.last_status(FORECAST)
+    assert forecast_level == ERROR and "previous monitor's latch" in forecast_message
+    wait_until(lambda: probe.last_status(FRESHNESS)[0] == OK, 'fresh data', TIMEOUT,
+               monitor2.assert_alive)
+    time.sleep(1.5)  # the sim's 1 Hz diagnostics, and time for a wrong ~/safe true
+    assert safe[-1] is False  # latched: not safe, although the data is fresh and inside
     # (The graph may still list the killed monitor's publisher: its lease has not run out.)
     assert sim_value('interlocked') == 'true' and int(sim_value('interlock_publishers')) >= 1
     assert probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(),
                       idempotent=True).success
-    wait_until(lambda: sim_value('interlocked') == 'false', "the sim released by the new "
-               "monitor's ~/reset", TIMEOUT, monitor2.assert_alive)
+    wait_until(lambda: sim_value('interlocked') == 'false' and safe[-1] is True,
+               "the sim released by the new monitor's ~/reset, and ~/safe true", TIMEOUT,
+               monitor2.assert_alive)
+    assert probe.last_status(FORECAST)[2]['interlock_latched'] == 'false'
     late: list[bool] = []
     probe.node.create_subscription(Bool, '/blade_monitor/safe',
                                    lambda m: late.append(m.data), latched_qos)

@@ -337,6 +337,47 @@ def test_interlock_cannot_be_turned_off_while_latched():
     assert monitor.config.ry_limit == 20.0
 
 
+def test_a_latch_the_rig_reports_before_this_monitors_own_is_taken_over():
+    """A monitor started after its predecessor latched learns the latch from
+    the sim (~/interlocked): it reports it, forecasts the brake and releases
+    it on ~/reset, like any latch of its own."""
+    monitor = fed(SafetyMonitor(MonitorConfig(rig=IV)), 0.0, t=0.5)
+    assert monitor.update_forecast().law == 'brake_torque -0.3 N*m'  # IV's own torque
+    assert not monitor.on_rig_interlock(False)  # released: nothing to take over
+    assert monitor.assess(0.0).safe
+    assert monitor.on_rig_interlock(True)
+    assert monitor.interlock.latched and "previous monitor's latch" in monitor.interlock.reason
+    assessment = monitor.assess(0.0)
+    assert not assessment.safe and assessment.levels[3] == ERROR
+    assert assessment.statuses[3].values['interlock_latched'] == 'true'
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'
+    assert not monitor.on_command('omega_cmd', 8.0)  # refused by the sim meanwhile
+    assert not monitor.on_rig_interlock(True)  # already latched
+    assert monitor.reset_interlock(0.0) == (True, 'interlock released')
+    assert monitor.assess(0.0).safe
+
+
+@pytest.mark.parametrize('history', ['reset', 'tripped and reset'])
+def test_after_its_own_latch_or_reset_the_rigs_report_latches_nothing(history):
+    """Once this monitor has published the latch, the sim's is its own: a
+    report of the sim's latch sent before a ~/reset and delivered after it
+    must not latch again."""
+    monitor = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    monitor.update_forecast()
+    if history == 'tripped and reset':
+        monitor.on_reaction(0.0, 11.0)
+        assert monitor.assess(0.0).tripped
+        monitor.on_reaction(0.0, 1.0)
+    assert monitor.reset_interlock(0.0)[0]
+    assert not monitor.on_rig_interlock(True)
+    assert not monitor.interlock.latched and monitor.assess(0.0).safe
+
+
+def test_interlock_none_takes_no_latch_over():
+    monitor = fed(SafetyMonitor(MonitorConfig(interlock='none')), 0.0)
+    assert not monitor.on_rig_interlock(True) and not monitor.interlock.latched
+
+
 def test_commands_feed_the_forecast_and_refused_ones_are_ignored():
     monitor = SafetyMonitor(MonitorConfig(rig=IV))
     assert monitor.on_command('omega_cmd', 1.0)  # before any state: nothing to forecast from
