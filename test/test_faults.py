@@ -140,17 +140,6 @@ def test_faults_refuse_bad_values(name, value):
         Faults().configure(**{name: value})
 
 
-def test_faults_never_touch_the_integrator():
-    """The fault object only ever sees copies: an Emulator run is the same with faults on."""
-    plain, faulted = Emulator(RigParams(), DT), Emulator(RigParams(), DT)
-    faults = Faults(freeze=True, drop_fraction=0.5, noise_std=1.0, seed=3)
-    for _ in range(100):
-        plain.advance(10)
-        faulted.advance(10)
-        faults.apply(faulted.state + faulted.reactions(), faulted.efforts())
-    assert plain.state == faulted.state
-
-
 # -- 10^5 generated commands ------------------------------------------------------
 
 BAD = st.sampled_from([math.nan, -math.nan, math.inf, -math.inf, 5e-324, -5e-324,

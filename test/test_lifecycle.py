@@ -200,6 +200,20 @@ def test_sim_configure_fails_on_bad_parameters(tmp_path):
             assert life.state() == 'unconfigured'
             process.assert_alive()
             assert 'Traceback' not in process.output()
+        # A live parameter can be mended and configure tried again; a read-only
+        # one is fixed at start (rclpy), so that node must be restarted.
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        def set_parameter(node, name, value):
+            client = probe.node.create_client(SetParameters, f'/{node}/set_parameters')
+            request = SetParameters.Request(
+                parameters=[Parameter(name, value=value).to_parameter_msg()])
+            return rp.call_service(client, request, idempotent=True).results[0]
+        assert set_parameter('blade_sim_x0', 'x0', 0.5).successful
+        assert Lifecycle(probe, 'blade_sim_x0').transition(Transition.TRANSITION_CONFIGURE)
+        refused = set_parameter('blade_sim_rate', 'publish_rate', 100)
+        assert not refused.successful and 'read-only' in refused.reason, refused.reason
     finally:
         if probe is not None:
             probe.close()
