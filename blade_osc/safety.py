@@ -141,8 +141,9 @@ class RigState(NamedTuple):
 # -- levels -------------------------------------------------------------------
 
 def position_level(x: float, half_length: float, warn_fraction: float) -> int:
-    """OK below warn_fraction*L, WARN from there, ERROR on the end stop (|x| >= L)."""
-    if abs(x) >= half_length:
+    """OK below warn_fraction*L, WARN from there, ERROR on the end stop (|x| >= L)
+    and for a position that is not a number: where the bead is is unknown."""
+    if not math.isfinite(x) or abs(x) >= half_length:
         return ERROR
     return WARN if abs(x) >= warn_fraction * half_length else OK
 
@@ -428,7 +429,9 @@ class SafetyMonitor:
     def update_forecast(self) -> Forecast | None:
         """Re-run the forecast if the state or the command changed since the last."""
         config = self.config
-        if self._forecast_due and self.state is not None and config.forecast_horizon > 0.0:
+        if self.state is not None and not all(map(math.isfinite, self.state)):
+            self.last_forecast = None  # nothing to forecast from (the interlock trips)
+        elif self._forecast_due and self.state is not None and config.forecast_horizon > 0.0:
             if config.rig.couple_shaft != self.couple_shaft:
                 config = config.replace(couple_shaft=self.couple_shaft)
             brake_from = None
@@ -461,6 +464,10 @@ class SafetyMonitor:
         Before any data has arrived there is nothing to protect yet (the rig may
         not be running), so silence then does not count."""
         config = self.config
+        # Whatever publishes joint_states (the sim never publishes NaN; a
+        # driver, a bag or a bridge may), a state that is not finite is unknown.
+        if self.state is not None and not all(map(math.isfinite, self.state)):
+            return 'joint_states not finite: the state of the rig is unknown'
         if self.state is not None and position_level(
                 self.state.x, config.rig.half_length, config.warn_fraction) == ERROR:
             return f'bead position ERROR: |x| = {abs(self.state.x):g} m >= L'
@@ -523,9 +530,12 @@ class SafetyMonitor:
         if state is None:
             return Status(STATUS_NAMES[0], STALE, 'no joint_states yet', values)
         level = position_level(state.x, length, config.warn_fraction)
+        if not all(map(math.isfinite, state)):
+            level, message = ERROR, 'not finite: the state is unknown'
+        else:
+            message = {OK: 'inside', WARN: 'near the end stop', ERROR: 'on the end stop'}[level]
         values.update(x=_number(state.x, 9), abs_x_over_L=_number(abs(state.x) / length),
                       xdot=_number(state.xdot), sim_time=_time(state.t))
-        message = {OK: 'inside', WARN: 'near the end stop', ERROR: 'on the end stop'}[level]
         return Status(STATUS_NAMES[0], level, f'{message}: x = {state.x:+.4f} m', values)
 
     def _reaction_status(self) -> Status:

@@ -36,9 +36,26 @@ def state_of(trajectory, i: int) -> RigState:
 
 @pytest.mark.parametrize('x, level', [(0.0, OK), (0.899, OK), (-0.899, OK), (0.9, WARN),
                                       (-0.95, WARN), (0.99999, WARN), (1.0, ERROR),
-                                      (-1.0, ERROR), (1.5, ERROR)])
+                                      (-1.0, ERROR), (1.5, ERROR), (math.nan, ERROR),
+                                      (-math.inf, ERROR)])
 def test_position_level(x, level):
     assert position_level(x, 1.0, 0.9) == level
+
+
+@pytest.mark.parametrize('field', RigState._fields)
+def test_a_state_that_is_not_finite_latches(field):
+    """Not from the sim (it never publishes NaN), but from a driver, a bag or a
+    bridge: any field not finite means the state is unknown."""
+    monitor = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    monitor.update_forecast()
+    assert monitor.assess(0.0).safe
+    state = RigState(0.01, 0.0, 0.1, 0.0, 0.0, 0.0, 3.0)
+    monitor.on_joint_state(0.01, state._replace(**{field: math.inf if field == 't' else math.nan}))
+    assert monitor.update_forecast() is None
+    assessment = monitor.assess(0.01)
+    assert assessment.tripped and not assessment.safe and assessment.levels[0] == ERROR
+    assert 'not finite' in monitor.interlock.reason
+    assert 'not finite' in assessment.statuses[0].message
 
 
 @pytest.mark.parametrize('r_y, level', [(0.0, OK), (-8.99, OK), (9.0, WARN), (-10.0, WARN),
