@@ -17,7 +17,7 @@ from scipy.optimize import brentq
 
 from .integrator import RigIntegrator
 from .omega_law import setpoint_law
-from .params import RigParams
+from .params import RigParams, starting_law_problem
 
 END_STOPS = ('halt', 'bounce')
 # Below this rebound speed a bouncing bead is taken as resting on the stop, so
@@ -68,6 +68,10 @@ class Emulator:
     # -- state ---------------------------------------------------------
     def reset(self) -> None:
         """Back to t = 0, the initial state and the parameters' brake law."""
+        problem = starting_law_problem(self.params, self.limits.max_brake_torque,
+                                       self.limits.max_omega)
+        if problem:
+            raise ValueError(problem)
         self.integrator = RigIntegrator(self.params, self.dt)
         self.mode = 'torque'
         self.command = self.params.brake_torque

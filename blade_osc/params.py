@@ -174,3 +174,18 @@ def field_problem(name: str, value) -> str | None:
         return (f'{name} = {value} {spec.unit}: must be a finite number in '
                 f'[{spec.low:g}, {spec.high:g}] {spec.unit}')
     return None
+
+
+def starting_law_problem(params: RigParams, max_brake_torque: float,
+                         max_omega: float) -> str | None:
+    """Why the rig's starting law asks for more than a command may, or None.
+    The brake_torque parameter is the rig's first command, at start and at
+    every reset, and omega0 its speed then: beyond max_brake_torque or
+    max_omega, the limits would bind the commands only."""
+    if abs(params.brake_torque) > max_brake_torque:
+        return (f'brake_torque = {params.brake_torque:g} N*m: the starting command must '
+                f'satisfy |brake_torque| <= max_brake_torque = {max_brake_torque:g} N*m')
+    if params.omega0 > max_omega:
+        return (f'omega0 = {params.omega0:g} rad/s: the starting speed must satisfy '
+                f'omega0 <= max_omega = {max_omega:g} rad/s')
+    return None

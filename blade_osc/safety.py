@@ -25,7 +25,7 @@ from scipy.optimize import brentq
 
 from .integrator import RigIntegrator
 from .omega_law import OmegaRamp, setpoint_law, torque_law
-from .params import ALL_FIELDS, RigParams, field_problem
+from .params import ALL_FIELDS, RigParams, field_problem, starting_law_problem
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3  # DiagnosticStatus.OK, WARN, ERROR, STALE
 LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
@@ -109,6 +109,9 @@ class MonitorConfig:
                 raise ValueError(problem)
             if name != 'interlock':
                 object.__setattr__(self, name, float(getattr(self, name)))
+        problem = starting_law_problem(self.rig, self.max_brake_torque, self.max_omega)
+        if problem:
+            raise ValueError(problem)
 
     @classmethod
     def from_values(cls, values: dict) -> 'MonitorConfig':
@@ -352,6 +355,10 @@ class SafetyMonitor:
             # Otherwise turning the interlock off would bypass ~/reset.
             return (f'interlock is latched ({self.interlock.reason}): call ~/reset before '
                     'setting interlock to none')
+        if self.interlock.latched and config.max_brake_torque != self.config.max_brake_torque:
+            # The latch brakes with it: no weaker brake while it holds.
+            return (f'interlock is latched ({self.interlock.reason}) and brakes with '
+                    'max_brake_torque: call ~/reset before changing it')
         return None
 
     def set_config(self, config: MonitorConfig) -> None:

@@ -51,7 +51,7 @@ from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometr
 from .node_runtime import (ConfigError, Entities, Managed, WakeupThread, declare_checked,
                            rig_parameter_specs, run_node, use_realtime_priority)
 from .pacing import Pacer
-from .params import ALL_FIELDS, RigParams
+from .params import ALL_FIELDS, RigParams, starting_law_problem
 from .scenarios import config_dir, read_ros_parameters
 
 JOINT_NAMES = ['rotor_joint', 'bead_joint', 'lift_joint']
@@ -201,9 +201,9 @@ class SimRig(Entities):
         try:
             params = RigParams(**{name: get(name) for name in ALL_FIELDS})
             limits = Limits(**{name: get(name) for name in LIMIT_NAMES})
+            self.emulator = Emulator(params, dt, limits)  # refuses a starting law past them
         except ValueError as error:
             raise ConfigError(str(error)) from None
-        self.emulator = Emulator(params, dt, limits)
         self.emulator.set_command_timeout(get('command_timeout'))
         self.faults = Faults(**{key: get(name) for name, key in FAULT_NAMES.items()},
                              seed=get('fault_seed'))
@@ -369,11 +369,17 @@ class SimRig(Entities):
             return SetParametersResult(successful=True)
         rig = {c.name: c.value for c in changes if c.name in ALL_FIELDS}
         try:
-            if rig:
-                self.emulator.params.replace(**rig)
+            params = self.emulator.params.replace(**rig)
             limits = {c.name: c.value for c in changes if c.name in LIMIT_NAMES}
-            if limits:
-                Limits(**{**vars(self.emulator.limits), **limits})
+            limits = Limits(**{**vars(self.emulator.limits), **limits})
+            problem = starting_law_problem(params, limits.max_brake_torque, limits.max_omega)
+            if problem:
+                raise ValueError(problem)
+            if (self.emulator.interlocked
+                    and limits.max_brake_torque != self.emulator.limits.max_brake_torque):
+                # The interlock brakes with it: no weaker brake while it holds.
+                raise ValueError('max_brake_torque: the interlock holds and brakes with it; '
+                                 "release it (the monitor's ~/reset) before changing it")
             for change in changes:
                 if change.name in FAULT_NAMES:
                     reason = Faults.problem(FAULT_NAMES[change.name], change.value)

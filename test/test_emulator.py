@@ -96,6 +96,21 @@ def test_refused_commands_are_counted_and_change_nothing(kind):
     assert b.counters()['commands_refused'] == 0
 
 
+@pytest.mark.parametrize('params, limits, words', [
+    (RigParams(brake_torque=-4.5), Limits(max_brake_torque=4.0), 'brake_torque = -4.5'),
+    (RigParams(omega0=21.0), Limits(max_omega=20.0), 'omega0 = 21'),
+])
+def test_a_starting_law_beyond_the_command_limits_is_refused(params, limits, words):
+    """The parameters' brake_torque is the first command, at start and at
+    every reset: a limit that binds the commands binds it too."""
+    with pytest.raises(ValueError, match=words):
+        Emulator(params, DT, limits)
+    em = Emulator(params.replace(brake_torque=4.0, omega0=20.0), DT, limits)  # at the limits
+    em.set_params(params)
+    with pytest.raises(ValueError, match=words):
+        em.reset()
+
+
 def test_numpy_float64_is_a_float():
     em = Emulator(RigParams(), DT)
     assert em.command_brake_torque(np.float64(1.0)) is None

@@ -188,10 +188,10 @@ class Probe:
         return call_service(client, request, TIMEOUT, idempotent, spin=lambda future, seconds:
                             self.executor.spin_until_future_complete(future, seconds))
 
-    def set_parameter(self, name: str, value, processes=()):
+    def set_parameter(self, name: str, value, processes=(), node: str = 'blade_monitor'):
         request = SetParameters.Request(parameters=[Parameter(name, value=value)
                                                     .to_parameter_msg()])
-        return self.call(SetParameters, '/blade_monitor/set_parameters', request,
+        return self.call(SetParameters, f'/{node}/set_parameters', request,
                          processes, idempotent=True).results[0]
 
     # -- reading -------------------------------------------------------------
@@ -327,6 +327,11 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         after = [j for j in probe.joints if j[0] > command_sent]
         assert {j[2] for j in after} == {0.0}, 'omega_cmd overrode the interlock'
         assert probe.sim_values['mode'] == 'interlock', probe.sim_values
+        # Nor weaken the brake it holds, on either node.
+        result = probe.set_parameter('max_brake_torque', 1.0, both)
+        assert not result.successful and '~/reset' in result.reason, result
+        result = probe.set_parameter('max_brake_torque', 1.0, both, node='blade_sim')
+        assert not result.successful and 'the interlock holds' in result.reason, result
 
         # -- ~/reset while the bead sits on the end stop: re-latched at once. The
         # first call to this server: resent if its reply is lost (call_service),

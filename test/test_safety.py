@@ -96,6 +96,9 @@ def test_defaults_match_config_rig_yaml():
     ({'x0': 1.5}, ['x0', 'half_length']),
     ({'mass': 'heavy'}, ['mass']),
     ({'bogus_gain': 1.0}, ['bogus_gain']),
+    ({'brake_torque': -12.0}, ['brake_torque = -12', 'max_brake_torque = 10']),
+    ({'max_brake_torque': 0.2}, ['brake_torque = 0.3', 'max_brake_torque = 0.2']),
+    ({'omega0': 120.0}, ['omega0 = 120', 'max_omega = 100']),
 ])
 def test_bad_configuration_refused_with_reason(changes, words):
     with pytest.raises(ValueError) as error:
@@ -430,15 +433,17 @@ def test_while_latched_the_forecast_assumes_the_interlocks_brake():
     assert not monitor.on_command('brake_torque', -1.0)
     assert not monitor.on_command('brake_torque', 2.0)  # a brake the sim takes but does not apply
     assert monitor.update_forecast().law == 'brake_torque 10 N*m'
-    monitor.set_config(monitor.config.replace(max_brake_torque=8.0))  # the node re-sends 8 now
-    assert monitor.update_forecast().law == 'brake_torque 8 N*m'
+    weaker = monitor.config.replace(max_brake_torque=8.0)  # no weaker brake while latched
+    assert 'call ~/reset before changing it' in monitor.config_problem(weaker)
+    with pytest.raises(ValueError):
+        monitor.set_config(weaker)
     assert monitor.on_joint_state(0.1, RigState(0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 3.0))  # reset
-    assert monitor.update_forecast().law == 'brake_torque 8 N*m'
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'
     assert not monitor.reset_interlock(0.1)[0]  # R_y still above the limit: re-latched
-    assert monitor.update_forecast().law == 'brake_torque 8 N*m'
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'
     monitor.on_reaction(0.1, 1.0)
     assert monitor.reset_interlock(0.1)[0]
-    assert monitor.update_forecast().law == 'brake_torque 8 N*m'  # kept after the release
+    assert monitor.update_forecast().law == 'brake_torque 10 N*m'  # kept after the release
     assert monitor.on_command('omega_cmd', 8.0)
     assert monitor.update_forecast().law == 'omega_cmd 8 rad/s'
     # Released: a reset of the rig puts it back on the parameters' torque.

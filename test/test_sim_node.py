@@ -791,6 +791,10 @@ REFUSED_PARAMETERS = [
     ('max_wakeup_rate', 0.0, None, 'out of range'),
     ('end_stop', 'sticky', None, 'end_stop'),
     ('max_angular_accel', -math.inf, Parameter.Type.DOUBLE, 'out of range'),
+    # The starting law is the first command: no more than a command may ask.
+    ('brake_torque', -20.0, None, 'the starting command must satisfy'),
+    ('max_brake_torque', 0.1, None, 'the starting command must satisfy'),  # I's 0.3 N*m
+    ('omega0', 150.0, None, 'omega0 <= max_omega'),
 ]
 
 
@@ -1188,6 +1192,8 @@ def test_bad_configurations_refuse_to_start_naming_the_problem(sims, tmp_path):
         'unknown_key': ('/**:\n  ros__parameters:\n    k2: 9.0\nblade_sim:\n'
                         '  ros__parameters:\n    publish_rat: 50\n', [], ['publish_rat']),
         'wrong_type': ('/**:\n  ros__parameters:\n    k2: stiff\n', [], ['k2', 'wrong type']),
+        'starting_law': (None, ['-p', 'brake_torque:=-1000.0'],
+                         ['brake_torque = -1000 N*m', 'max_brake_torque = 10']),
     }
     processes = {name: _start_refused(tmp_path, name, text, extra)
                  for name, (text, extra, _) in cases.items()}
