@@ -11,6 +11,8 @@ Topics (relative names, like the simulator's; reliable, depth 10):
               blade_sim/interlocked  std_msgs/Bool  (rig_interlock_topic) transient local: a
                                latch the sim obeys before this monitor has latched or been
                                reset is its predecessor's, and this monitor takes it over
+              blade_sim/end_stop_hits  std_msgs/UInt32  transient local: the sim's impacts on
+                               the end stops; a rise trips the interlock
   publishes   /diagnostics     diagnostic_msgs/DiagnosticArray  1 Hz and at once on a level change
               ~/safe           std_msgs/Bool  transient local, depth 1: on every change; false
                                until fresh data arrives, and while anything is ERROR or STALE
@@ -45,7 +47,7 @@ from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64
+from std_msgs.msg import Bool, Float64, UInt32
 from std_srvs.srv import Trigger
 
 from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
@@ -126,6 +128,9 @@ class MonitorSteps(Entities):
                 own(self.create_subscription(Bool, topic, self._on_rig_interlock, latched))
             except InvalidTopicNameException as error:
                 raise ConfigError(f'rig_interlock_topic = {topic!r}: {error}') from None
+        # Remappable like any topic; the sim's ~/end_stop_hits.
+        own(self.create_subscription(UInt32, 'blade_sim/end_stop_hits', self._on_end_stop_hits,
+                                     latched))
         own(self.create_service(Trigger, '~/reset', self._on_reset))
         if not getattr(self, '_parameter_callbacks_added', False):
             self.add_on_set_parameters_callback(self._check_parameters)
@@ -219,6 +224,16 @@ class MonitorSteps(Entities):
                 f'{self.core.config.max_brake_torque:g} N*m until ~/reset')
             self._brake()
             self._evaluate(publish=True)
+
+    def _on_end_stop_hits(self, msg: UInt32) -> None:
+        if self.core.on_end_stop_hits(int(msg.data)):
+            self._evaluate(publish=True)
+            self.get_logger().error(
+                f'interlock latched: {self.core.interlock.reason}; braking with '
+                f'{self.core.config.max_brake_torque:g} N*m until ~/reset')
+            self._brake()
+        else:
+            self._evaluate()
 
     def _on_command(self, topic: str, value: float) -> None:
         self.core.on_command(topic, value)

@@ -348,6 +348,8 @@ class SafetyMonitor:
         # Whether this monitor has latched or been reset yet: until then a
         # latch the rig reports is a previous monitor's (on_rig_interlock).
         self.interlock_decided = False
+        # The rig's count of end-stop impacts last seen (on_end_stop_hits); None before any.
+        self.end_stop_hits: int | None = None
 
     def config_problem(self, config: MonitorConfig) -> str | None:
         """Why the monitor refuses to switch to `config` now, or None."""
@@ -432,6 +434,21 @@ class SafetyMonitor:
         if not engaged or self.interlock_decided or self.config.interlock != 'brake':
             return False
         return self._trip('the rig was already interlocked (a previous monitor\'s latch)')
+
+    def on_end_stop_hits(self, hits: int) -> bool:
+        """The rig's count of impacts on the end stops (the sim's
+        ~/end_stop_hits). A rise is an impact, |x| = L within a step, and it
+        trips the interlock like a sample at |x| >= L: in bounce mode the bead
+        leaves the stop within the step, so no sample need show it. The first
+        count seen is the baseline (impacts before this monitor ran are
+        history: a latch they caused is taken over by on_rig_interlock), and
+        a count that falls is a new sim. True if the interlock tripped."""
+        previous, self.end_stop_hits = self.end_stop_hits, hits
+        if previous is None or hits <= previous:
+            return False
+        return self.config.interlock == 'brake' and self._trip(
+            f'end stop hit: |x| reached L ({hits - previous} impact(s); {hits} since the sim '
+            'started)')
 
     def update_forecast(self) -> Forecast | None:
         """Re-run the forecast if the state or the command changed since the last."""
@@ -533,7 +550,8 @@ class SafetyMonitor:
     def _position_status(self) -> Status:
         config, state = self.config, self.state
         length = config.rig.half_length
-        values = {'half_length': _number(length), 'warn_at': _number(config.warn_fraction * length)}
+        values = {'half_length': _number(length), 'warn_at': _number(config.warn_fraction * length),
+                  'end_stop_hits': '' if self.end_stop_hits is None else str(self.end_stop_hits)}
         if state is None:
             return Status(STATUS_NAMES[0], STALE, 'no joint_states yet', values)
         level = position_level(state.x, length, config.warn_fraction)

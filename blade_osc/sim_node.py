@@ -17,6 +17,9 @@ Topics (relative names, so a namespace or remapping moves them together):
               ~/interlocked    std_msgs/Bool  transient local, depth 1: whether the sim is
                                obeying an interlock now, on activation and on every change
                                (a restarted monitor takes over a latch left by its predecessor)
+              ~/end_stop_hits  std_msgs/UInt32  transient local, depth 1: impacts on the end
+                               stops since the sim started, with the first sample after each
+                               (in bounce mode no sample need show |x| >= L; the monitor trips)
               rig_markers      visualization_msgs/MarkerArray  frame `base`, marker_rate Hz
 Services: ~/reset (Trigger), ~/pause (SetBool), ~/step (Trigger, only while paused).
 The README documents the parameters, efforts, QoS and what applies when.
@@ -41,7 +44,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64
+from std_msgs.msg import Bool, Float64, UInt32
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
@@ -252,6 +255,12 @@ class SimRig(Entities):
         self.interlocked_pub = self._publisher(
             Bool, '~/interlocked', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                               durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        # An impact, which in bounce mode no published sample need show (the
+        # bead leaves the stop within the step): the monitor's interlock trips on it.
+        self.end_stop_hits_pub = self._publisher(
+            UInt32, '~/end_stop_hits', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                                  durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self._hits_published = None
         self._own(self.create_service(Trigger, '~/reset', self._on_reset))
         self._own(self.create_service(SetBool, '~/pause', self._on_pause))
         self._own(self.create_service(Trigger, '~/step', self._on_step))
@@ -286,8 +295,13 @@ class SimRig(Entities):
         self.active = True
         # A lifecycle publisher dropped whatever came while inactive.
         self.interlocked_pub.publish(Bool(data=self.emulator.interlocked))
+        self._publish_end_stop_hits()
         self._start_pacer()
-        if not self.paused and self._published_step != self.emulator.step_count:
+        # The first sample (t = 0, or the initial state of a configure): not a
+        # step off the publish grid, where a late wake-up's catch-up may have
+        # left a deactivated rig; its next sample is the next publish instant.
+        step = self.emulator.step_count
+        if not self.paused and self._published_step != step and step % self.steps_per_publish == 0:
             self._publish_state()
         self.get_logger().info(
             f'rig running: {self.integration_rate} Hz integration, '
@@ -507,6 +521,10 @@ class SimRig(Entities):
                 if self.halt_reason:
                     return
 
+    def _publish_end_stop_hits(self) -> None:
+        self._hits_published = self.emulator.end_stop_hits
+        self.end_stop_hits_pub.publish(UInt32(data=self._hits_published))
+
     def _log_command_timeout(self) -> None:
         self._timeout_logged = self.emulator.command_timeouts
         self.get_logger().warning(
@@ -526,6 +544,8 @@ class SimRig(Entities):
         if not all(map(math.isfinite, values)):
             self._halt(f'non-finite state at t = {emulator.t:.6f} s: {values}')
             return
+        if emulator.end_stop_hits != self._hits_published:
+            self._publish_end_stop_hits()
         sec, nanosec = stamp_parts(emulator.step_count, self.integration_rate)
         self._published_step = emulator.step_count
         if self.clock_pub is not None:

@@ -40,7 +40,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
-from std_msgs.msg import Bool, Float64  # noqa: E402
+from std_msgs.msg import Bool, Float64, UInt32  # noqa: E402
 from std_srvs.srv import SetBool, Trigger  # noqa: E402
 
 from blade_osc.safety import ERROR, OK, STALE, STATUS_NAMES, WARN  # noqa: E402
@@ -281,7 +281,9 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         assert t_cross == pytest.approx(1.1254, abs=1e-3)
         interlock = probe.last(FORECAST)
         assert interlock[0] == ERROR and interlock[2]['interlock_latched'] == 'true', interlock
-        assert 'bead position ERROR' in interlock[2]['latch_reason']
+        # The sample on the stop and the impact count come together (two topics).
+        assert interlock[2]['latch_reason'].startswith(('bead position ERROR', 'end stop hit')), \
+            interlock
 
         # -- the forecast warned first, early and accurately
         position_warn_at = first(run, lambda d: d[1][POSITION][0] >= WARN)[0]
@@ -382,6 +384,38 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         # Shown by pytest only if the test failed.
         print('\n'.join(process.log() for process in both))
         print(probe.timeline())
+
+
+def test_a_bounce_on_the_end_stop_trips_the_interlock(probe, tmp_path):
+    """end_stop bounce, transient I thrown at 3 m/s: the bead hits +L at
+    ~0.43 s and leaves it within the step, so no sample shows |x| >= L (and
+    R_y stays under a 100 N limit): the sim's ~/end_stop_hits trips it."""
+    thrown = ('-p', 'v0:=3.0')
+    monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML,
+                      *thrown, '-p', 'ry_limit:=100.0')
+    sim = Process(tmp_path, 'sim', 'blade_osc.sim_node', '--params-file', RIG_YAML, *thrown,
+                  '-p', 'end_stop:=bounce', '-p', 'start_paused:=true')
+    both = (monitor, sim)
+    hits = []
+    probe.node.create_subscription(UInt32, '/blade_sim/end_stop_hits',
+                                   lambda msg: hits.append(msg.data), SAFE_QOS)
+    try:
+        probe.wait_for(lambda: hits == [0] and probe.node.count_subscribers(
+            '/blade_sim/end_stop_hits') >= 2, 'the sim and the monitor on ~/end_stop_hits',
+            STARTUP_TIMEOUT, both)
+        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both,
+                          idempotent=True).success
+        probe.wait_for(lambda: probe.last(FORECAST)[2].get('interlock_latched') == 'true',
+                       'the interlock latched', TIMEOUT, both)
+        reason = probe.last(FORECAST)[2]['latch_reason']
+        assert reason.startswith('end stop hit'), reason
+        probe.wait_for(lambda: hits[-1] >= 1, 'the impact on ~/end_stop_hits', TIMEOUT, both)
+        until = probe.joints[-1][1]
+        assert max(abs(x) for _, t, _, x, _ in probe.joints if t <= until) < 1.0
+        assert probe.last(REACTION)[0] != ERROR
+    finally:
+        monitor.stop()
+        sim.stop()
 
 
 def test_parameters_descriptors_and_initial_safe(probe, tmp_path):

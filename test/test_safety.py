@@ -398,6 +398,46 @@ def test_interlock_none_takes_no_latch_over():
     assert not monitor.on_rig_interlock(True) and not monitor.interlock.latched
 
 
+def test_a_bounce_on_the_end_stop_trips_though_no_sample_shows_it():
+    """In bounce mode the bead leaves the stop within the step, so the samples
+    (here every 10 ms, as the sim's default publish_rate) need never show
+    |x| >= L: the sim's end-stop count trips the interlock."""
+    params = RigParams(v0=3.0)  # transient I thrown hard: it hits +L at ~0.43 s
+    rig = Emulator(params, 1e-3, Limits(end_stop='bounce'))
+    watching = fed(SafetyMonitor(MonitorConfig(rig=params, ry_limit=100.0)), 0.0)
+    counting = fed(SafetyMonitor(MonitorConfig(rig=params, ry_limit=100.0)), 0.0)
+    counting.on_end_stop_hits(rig.end_stop_hits)  # the baseline, 0
+    largest = 0.0
+    for k in range(1, 201):  # 2 s
+        rig.advance(10)
+        theta, x, xdot, z, zdot = rig.state
+        state = RigState(rig.t, theta, x, xdot, z, zdot, rig.omega()[0])
+        largest = max(largest, abs(x))
+        for monitor in (watching, counting):
+            monitor.on_joint_state(k * 0.01, state)
+            monitor.on_reaction(k * 0.01, rig.reactions()[0])
+            monitor.assess(k * 0.01)
+        counting.on_end_stop_hits(rig.end_stop_hits)
+    assert rig.end_stop_hits >= 1 and largest < 1.0  # hit, and no sample on the stop
+    assert not watching.interlock.latched  # the samples alone: nothing
+    assert counting.interlock.latched and 'end stop hit' in counting.interlock.reason
+    assert counting.reset_interlock(2.0) == (True, 'interlock released')  # an event, not a state
+
+
+def test_end_stop_hits_start_from_a_baseline_and_a_new_sim_restarts_it():
+    monitor = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    assert not monitor.on_end_stop_hits(3)  # before this monitor: history
+    assert not monitor.on_end_stop_hits(3) and not monitor.interlock.latched
+    assert monitor.on_end_stop_hits(4) and '1 impact(s); 4 since' in monitor.interlock.reason
+    assert monitor.reset_interlock(0.0)[0]
+    assert not monitor.on_end_stop_hits(0)  # a new sim
+    assert monitor.on_end_stop_hits(1) and monitor.interlock.latched
+    assert monitor.assess(0.0).statuses[0].values['end_stop_hits'] == '1'
+    reporting = fed(SafetyMonitor(MonitorConfig(interlock='none')), 0.0)
+    reporting.on_end_stop_hits(0)
+    assert not reporting.on_end_stop_hits(1) and not reporting.interlock.latched
+
+
 def test_commands_feed_the_forecast_and_refused_ones_are_ignored():
     monitor = SafetyMonitor(MonitorConfig(rig=IV))
     assert monitor.on_command('omega_cmd', 1.0)  # before any state: nothing to forecast from
