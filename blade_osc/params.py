@@ -59,9 +59,10 @@ EXTENSION_FIELDS: dict[str, FieldSpec] = {
     'friction_kinetic': FieldSpec('dimensionless', 'Coulomb kinetic friction coefficient mu_k '
                                   '<= mu_s: a sliding bead feels mu_k*N against its velocity '
                                   '(0: off)', 0.0, 10.0),
-    'incline': FieldSpec('rad', 'tilt of the rod: positive lifts the +x end, so gravity adds '
-                         '-g*sin(incline) along the rod and the rod carries R_z*cos(incline) '
-                         'normal to it (0: level, the paper\'s rod)', -math.pi / 2, math.pi / 2),
+    'incline': FieldSpec('rad', "tilt of the rod: positive lifts the +x end, so the hub's "
+                         "effective gravity g + z'' adds -(g + z'')*sin(incline) along the rod "
+                         "and the rod carries R_z*cos(incline) normal to it (0: level, the "
+                         "paper's rod)", -math.pi / 2, math.pi / 2),
     'couple_shaft': FieldSpec('bool', 'torque-commanded shaft free under the bead\'s reaction: '
                               '(J_z + m x^2) omega\' = tau - 2 m x xdot omega, omega a state '
                               '(false: omega prescribed, the paper\'s model)', False, True, bool),

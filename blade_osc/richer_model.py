@@ -5,17 +5,20 @@ All three are off by default (params.EXTENSION_FIELDS), and RigIntegrator
 then never calls this module, so the paper's cases stay exact. With any of
 them on, the rod's co-rotating frame (i along the rod, k up) gives
 
-    x'' = f - A x' - (k2/m - omega^2) x - g sin(incline) + F_fr/m
+    x'' = f - A x' - (k2/m - omega^2) x - (g + z'') sin(incline) + F_fr/m
     z'' = -(k1/m) z - g,   theta' = omega
     R_y = m (2 omega x' + omega' x),   R_z = m (g + z'') cos(incline) = -k1 z cos(incline)
 
 with f = axial_force/m and A = damping/m as in dynamics.py.
 
 Incline (the paper's reading, ERRATA #24: its constant mu "models a blade
-inclination"): positive incline lifts the +x end, so gravity's component
-along the rod, -g sin(incline), joins the x-equation, and the rod carries
-the vertical support R_z = m (g + z'') projected on its normal, which holds
-gravity's normal component m g cos(incline) at rest. The rotation keeps the
+inclination"): positive incline lifts the +x end. The rod rides the hub,
+which accelerates at z'', so on the rod the bead feels the effective gravity
+g + z'' = -(k1/m) z: its component along the rod, -(g + z'') sin(incline),
+joins the x-equation, and the rod carries its normal one, R_z = m (g + z'')
+cos(incline) (m g cos(incline) for a hub at rest, 0 for a hub in free fall,
+where nothing slides either). The hub moves as in the paper and does not
+feel the bead: its coupling to x is left out, below. The rotation keeps the
 level rod's kinematics (radius x, not x cos(incline)), as the paper's mu
 does: what that leaves out is O(incline) in the normal force (the
 centrifugal part m omega^2 x sin(incline)) and in the hub, which the tilted
@@ -95,7 +98,7 @@ class RicherModel:
         self.mu_s = params.friction_static
         self.mu_k = params.friction_kinetic
         self.friction = self.mu_s > 0.0 or self.mu_k > 0.0
-        self.gravity_along = -params.gravity * math.sin(params.incline)
+        self.incline_sin = math.sin(params.incline)
         self.normal_cos = math.cos(params.incline)
         self.mass = params.mass
         self.shaft_inertia = params.shaft_inertia
@@ -118,9 +121,9 @@ class RicherModel:
         c = self.c
         x, v = s[1], s[2]
         omega, omega_dot = self.shaft_motion(t, s, law, torque)
-        a = (c.axial_accel - c.damping_rate * v - (c.k2_rate - omega * omega) * x
-             + self.gravity_along)
         zddot = -c.k1_rate * s[3] - c.gravity
+        a = (c.axial_accel - c.damping_rate * v - (c.k2_rate - omega * omega) * x
+             - (c.gravity + zddot) * self.incline_sin)
         normal = math.hypot(2.0 * omega * v + omega_dot * x,
                             (c.gravity + zddot) * self.normal_cos)
         return a, normal, omega_dot
@@ -135,7 +138,7 @@ class RicherModel:
         else:
             x, xdot = s[1], s[2]
             vdot = (c.axial_accel - c.damping_rate * xdot - (c.k2_rate - omega * omega) * x
-                    + self.gravity_along)
+                    - (c.gravity + zddot) * self.incline_sin)
             if self.mu_k > 0.0:
                 normal = math.hypot(2.0 * omega * xdot + omega_dot * x,
                                     (c.gravity + zddot) * self.normal_cos)

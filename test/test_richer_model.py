@@ -2,8 +2,8 @@
 rod and a coupled shaft, against references written here, not taken from
 blade_osc.richer_model:
 
-    x'' = f - (damping/m) x' - (k2/m - omega^2) x - g sin(incline) + F_fr/m
-    z'' = -(k1/m) z - g,   theta' = omega
+    x'' = f - (damping/m) x' - (k2/m - omega^2) x - (g + z'') sin(incline) + F_fr/m
+    z'' = -(k1/m) z - g,   theta' = omega   (the rod rides the hub: gravity g + z'' on it)
     R_y = m (2 omega x' + omega' x),   R_z = m (g + z'') cos(incline)
     N = hypot(R_y, R_z); sliding: F_fr = -mu_k N sign(x');
     at rest: stuck while m |x''_without_friction| <= mu_s N
@@ -76,9 +76,9 @@ class Reference:
             """x'' without friction, N/m, omega, omega'."""
             x, v, z = y[1], y[2], y[3]
             omega, omega_dot = shaft(t, y, stopped)
-            a = (p.axial_force / m - p.damping / m * v - (p.k2 / m - omega ** 2) * x
-                 - g * sin_i)
             zdd = -p.k1 / m * z - g
+            a = (p.axial_force / m - p.damping / m * v - (p.k2 / m - omega ** 2) * x
+                 - (g + zdd) * sin_i)
             return (a, math.hypot(2 * omega * v + omega_dot * x, (g + zdd) * cos_i),
                     omega, omega_dot)
 
@@ -295,9 +295,11 @@ def test_richer_model_with_everything_off_matches_the_paper(name):
 @pytest.mark.parametrize('incline', [0.3, -0.2, 1.0])
 def test_incline_without_friction_is_the_papers_mu(incline):
     """ERRATA #24: the paper's constant mu models an inclined rod. Without
-    friction, incline is axial_force = -m g sin(incline) (1e-12 m over 10 s),
-    and R_z is the level rod's times cos(incline)."""
-    p = scenario_params('forced').replace(axial_force=0.0, incline=incline)
+    friction, on a hub at rest (z = -m g/k1, so g + z'' = g), incline is
+    axial_force = -m g sin(incline) (1e-12 m over 10 s), and R_z is the
+    level rod's times cos(incline)."""
+    p = scenario_params('forced')
+    p = p.replace(axial_force=0.0, incline=incline, z0=-p.mass * p.gravity / p.k1, zdot0=0.0)
     paper = p.replace(incline=0.0, axial_force=-p.mass * p.gravity * math.sin(incline))
     inclined, level = simulate(p, 10.0, DT), simulate(paper, 10.0, DT)
     n = min(inclined.t.size, level.t.size) - 1  # the last sample may be an exit
@@ -329,7 +331,8 @@ REFERENCE_CASES = {
     # the brake law stops at 5 s, inside the run: omega' jumps, and enters N through R_y
     'law_stops_at_5s': (STICK_SLIP.replace(brake_torque=0.6), False),
     'incline': (STICK_SLIP.replace(incline=0.2), False),
-    'incline_down_mu_k_eq_mu_s': (STICK_SLIP.replace(incline=-0.15, friction_kinetic=0.2), False),
+    'incline_down_mu_k_eq_mu_s': (STICK_SLIP.replace(incline=-0.15, friction_kinetic=0.2,
+                                                     v0=0.7), False),
     'coupled': (STICK_SLIP.replace(couple_shaft=True), True),
     # the brake stops the coupled shaft at about 3 s, and it stays stopped
     'coupled_brake_stops': (STICK_SLIP.replace(couple_shaft=True, brake_torque=1.0), True),
@@ -400,6 +403,21 @@ def test_inclined_slide_at_rest_obeys_the_static_limit(incline, sticks):
     assert trajectory.t_exit == pytest.approx(t_exit, abs=1e-10)
     assert trajectory.x[-1] == pytest.approx(side, abs=1e-12)
     assert np.allclose(trajectory.R_z, p.mass * g * c, rtol=1e-12, atol=0.0)
+
+
+def test_on_a_hub_in_free_fall_nothing_slides():
+    """The hub starts at its spring's natural length (z0 = 0), so it falls
+    freely at first and then oscillates: the effective gravity g + z'' on the
+    rod runs from 0 to 2 g, along the rod as normal to it, so a slope that
+    sticks under g (tan(0.2) < mu_s) sticks throughout, exactly, with the
+    rod's normal reaction 0 at t = 0."""
+    p = RigParams(omega0=0.0, brake_torque=0.0, k2=0.0, damping=0.0, x0=0.2, v0=0.0,
+                  z0=0.0, zdot0=0.0, friction_static=0.3, friction_kinetic=0.2, incline=0.2)
+    trajectory = simulate(p, 10.0, DT)
+    assert math.tan(p.incline) < p.friction_static
+    assert trajectory.t_exit is None and trajectory.R_z[0] == 0.0
+    assert np.all(trajectory.x == p.x0) and np.all(trajectory.xdot == 0.0)
+    assert np.min(trajectory.R_z) == 0.0 and np.max(trajectory.R_z) > 1.9 * p.gravity * math.cos(0.2)
 
 
 # -- the coupled shaft -------------------------------------------------------------
@@ -479,14 +497,16 @@ TOL_ENERGY = 1e-7  # J, over 10 s at dt = 0.2 ms (measured: at most 3e-8)
 
 @pytest.mark.parametrize('case', sorted(ENERGY_CASES))
 def test_energy_bookkeeping_in_the_inertial_frame(case):
-    """In the fixed frame the bead moves at (x', omega x, z'), so
+    """With the level rod's kinematics the bead moves at (x', omega x, z'), so
         E = m (x'^2 + omega^2 x^2 + z'^2)/2 + k2 x^2/2 + k1 z^2/2
             + m g (z + x sin(incline)) - axial_force x  [+ J_z omega^2/2, coupled]
     and E(t) - E(0) is the work of what is not in E: the damper (-c x'^2), the
-    kinetic friction (-mu_k N |x'|; a stuck bead does not move) and, with omega
-    prescribed, the shaft through the rod (omega x R_y), or, coupled, the
-    brake or drive (tau omega). Both sides from the stepper's states with
-    formulas written here; the work by Simpson's rule on the steps."""
+    kinetic friction (-mu_k N |x'|; a stuck bead does not move), the force of
+    the hub's accelerating frame along an inclined rod (-m z'' sin(incline)
+    x'': the rod rides the hub) and, with omega prescribed, the shaft through
+    the rod (omega x R_y), or, coupled, the brake or drive (tau omega). Both
+    sides from the stepper's states with formulas written here; the work by
+    Simpson's rule on the steps."""
     from scipy.integrate import cumulative_simpson
     p = ENERGY_CASES[case]
     dt = 2e-4
@@ -501,9 +521,14 @@ def test_energy_bookkeeping_in_the_inertial_frame(case):
         omega, omega_dot = np.array([omega_paper(p, t) for t in times]).T
     r_y = m * (2 * omega * v + omega_dot * x)
     r_z = m * (g - p.k1 / m * z - g) * math.cos(p.incline)
+    s = math.sin(p.incline)
     energy = (0.5 * m * (v * v + omega ** 2 * x * x + w * w) + 0.5 * p.k2 * x * x
-              + 0.5 * p.k1 * z * z + m * g * (z + x * math.sin(p.incline)) - p.axial_force * x)
-    power = -p.damping * v * v - p.friction_kinetic * np.hypot(r_y, r_z) * np.abs(v)
+              + 0.5 * p.k1 * z * z + m * g * (z + s * x) - p.axial_force * x)
+    # The rod rides the hub, which accelerates at z'': on the rod the bead also
+    # feels the frame's force -m z'' sin(incline) along it, which does work.
+    zddot = -p.k1 / m * z - g
+    power = (-p.damping * v * v - p.friction_kinetic * np.hypot(r_y, r_z) * np.abs(v)
+             - m * s * zddot * v)
     if p.couple_shaft:
         energy = energy + 0.5 * p.shaft_inertia * omega ** 2
         power = power + tau * omega
@@ -531,7 +556,8 @@ def test_simulate_steps_the_richer_model():
         (integrator.omega()[1], *integrator.reactions())
     thrown = simulate(p.replace(brake_torque=-3.0, friction_static=0.05,
                                 friction_kinetic=0.05), 10.0, DT)
-    assert thrown.t_exit is not None and abs(thrown.x[-1]) == pytest.approx(1.0, abs=1e-12)
+    # At the exit time, located to EXIT_TIME_TOLERANCE = 1e-10 s at |x'| < 10 m/s.
+    assert thrown.t_exit is not None and abs(thrown.x[-1]) == pytest.approx(1.0, abs=1e-9)
 
 
 @pytest.mark.parametrize('changes', [dict(friction_static=0.1), dict(incline=0.1),
