@@ -154,6 +154,15 @@ class RigIntegrator:
         """One RK4 step of size h from (t, state); commits nothing."""
         if self.richer is not None:
             return self.richer.advance(t, state, h, self.omega_law, self.shaft_torque)
+        t_stop = self.omega_law.t_stop
+        if t < t_stop < t + h:
+            # omega' jumps where the law stops (a setpoint reached, a brake at
+            # rest): RK4 keeps its order only on either side, so split there.
+            return self._paper_step(t_stop, self._paper_step(t, state, t_stop - t),
+                                    t + h - t_stop)
+        return self._paper_step(t, state, h)
+
+    def _paper_step(self, t: float, state, h: float) -> tuple[float, ...]:
         c = self.coefficients
         at = self.omega_law.at
         w1, _ = at(t)
@@ -210,19 +219,22 @@ class RigIntegrator:
         isfinite, tiny = math.isfinite, SMALLEST_NORMAL
         while done < steps:
             t = t_start + step_count * h
-            # omega_law.at(t), at(t + h/2) and at(t + h), written out.
             ends = t + h
-            mid = t + half
-            w1 = omega_stop if t >= t_stop else omega_start + rate * (t - ramp_start)
-            w2 = omega_stop if mid >= t_stop else omega_start + rate * (mid - ramp_start)
-            w3 = omega_stop if ends >= t_stop else omega_start + rate * (ends - ramp_start)
-            new_x, new_v = rk4_bead(x, v, w1, w2, w3, h, c)
-            if -tiny < new_x < tiny:  # flush subnormals, as advance() does
-                new_x = 0.0
-            if -tiny < new_v < tiny:
-                new_v = 0.0
-            new_z, new_w = rk4_hub(z, w, h, c)
-            new_theta = rk4_angle(theta, w1, w2, w3, h)
+            if t < t_stop < ends:  # once per law: advance() splits the step at the stop
+                new_theta, new_x, new_v, new_z, new_w = self.advance(t, (theta, x, v, z, w), h)
+            else:
+                # omega_law.at(t), at(t + h/2) and at(t + h), written out.
+                mid = t + half
+                w1 = omega_stop if t >= t_stop else omega_start + rate * (t - ramp_start)
+                w2 = omega_stop if mid >= t_stop else omega_start + rate * (mid - ramp_start)
+                w3 = omega_stop if ends >= t_stop else omega_start + rate * (ends - ramp_start)
+                new_x, new_v = rk4_bead(x, v, w1, w2, w3, h, c)
+                if -tiny < new_x < tiny:  # flush subnormals, as advance() does
+                    new_x = 0.0
+                if -tiny < new_v < tiny:
+                    new_v = 0.0
+                new_z, new_w = rk4_hub(z, w, h, c)
+                new_theta = rk4_angle(theta, w1, w2, w3, h)
             # One sum is non-finite if any term is (or, harmlessly, on an
             # overflow near 1e308): step() then decides that step exactly.
             if not isfinite(new_theta + new_x + new_v + new_z + new_w):

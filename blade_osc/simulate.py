@@ -171,13 +171,24 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
     omega_grid = law.omega_array(t)
     w1, w2, w3 = omega_grid[:-1], law.omega_array(t[:-1] + 0.5 * dt), omega_grid[1:]
     c = Coefficients.of(params)
+    maps, offsets = bead_maps(omega_grid, w2, dt, c)
+    increments = rk4_angle(0.0, w1, w2, w3, dt)
+    split = int(law.t_stop // dt) if 0.0 < law.t_stop < n_steps * dt else None
+    if split is not None and t[split] < law.t_stop < t[split] + dt:
+        # The step the law stops in, split there as RigIntegrator.advance does
+        # (omega' jumps): its map is the two sub-steps' composed.
+        integrator = RigIntegrator(params, dt, law)
+        maps, offsets = (np.array([np.broadcast_to(entry, n_steps) for entry in group])
+                         for group in (maps, offsets))
+        (maps[:, split], offsets[:, split]) = affine_map_of(
+            lambda x0, v0: integrator.advance(t[split], (0.0, x0, v0, 0.0, 0.0), dt)[1:3])
+        increments[split] = integrator.advance(t[split], (0.0, 0.0, 0.0, 0.0, 0.0), dt)[0]
     with np.errstate(over='ignore', invalid='ignore'):
-        x, xdot = chain_affine_steps(*bead_maps(omega_grid, w2, dt, c), (params.x0, params.v0),
-                                     n_steps)
+        x, xdot = chain_affine_steps(maps, offsets, (params.x0, params.v0), n_steps)
         # The hub's map does not depend on omega: one constant map.
         z, zdot = chain_constant_affine(*affine_map_of(lambda p, q: rk4_hub(p, q, dt, c)),
                                         (params.z0, params.zdot0), n_steps)
-    theta = np.concatenate(([0.0], np.cumsum(rk4_angle(0.0, w1, w2, w3, dt))))
+    theta = np.concatenate(([0.0], np.cumsum(increments)))
 
     outside = np.flatnonzero(~(np.abs(x) < params.half_length))  # NaN counts as outside
     t_exit = None

@@ -518,11 +518,66 @@ def test_simulate_hub_doubling_stays_close_to_stepping_at_a_fine_step():
 
 # -- run(): the real-time loop's path -------------------------------------------
 
+def _law_off_the_grid():
+    # A setpoint reached at 0.6757 s, between steps at every dt below, at a
+    # speed where omega^2 still changes: omega' jumps from -3.7 to 0 there.
+    return OmegaRamp(0.0, 3.0, -3.7, 0.5)
+
+
+def _reference_split_at_the_stop(p, law, t_end):
+    """DOP853 (rtol 1e-13) on each side of the law's stop, x'' + A x' +
+    (k2/m - omega^2) x = f written out here."""
+    def rhs(t, y):
+        omega = law.at(t)[0]
+        return [y[1], p.axial_force / p.mass - p.damping / p.mass * y[1]
+                - (p.k2 / p.mass - omega * omega) * y[0]]
+    first = solve_ivp(rhs, (0.0, law.t_stop), [p.x0, p.v0], method='DOP853', rtol=1e-13,
+                      atol=1e-15)
+    second = solve_ivp(rhs, (law.t_stop, t_end), first.y[:, -1], method='DOP853', rtol=1e-13,
+                       atol=1e-15)
+    return second.y[:, -1]
+
+
+def test_a_law_that_stops_between_steps_keeps_rk4s_order():
+    """A step that the law stops inside is split at the stop (omega' jumps
+    there), so RK4 stays fourth order: sampled across the kink instead, the
+    error at 1 ms was 3.9e-10 and fell only 4x over two halvings of dt
+    (measured now: 3.2e-11, 2.0e-12, 1.1e-13 at 2, 1 and 0.5 ms)."""
+    p = RigParams(k2=10.0, damping=0.2, x0=0.0, v0=1.0)
+    law = _law_off_the_grid()
+    expected = _reference_split_at_the_stop(p, law, 3.0)
+    errors = []
+    for dt in (2e-3, 1e-3, 5e-4):  # below 5e-4 the error meets the reference's rounding
+        assert not (law.t_stop / dt).is_integer()
+        integrator = RigIntegrator(p, dt, omega_law=law)
+        for _ in range(round(3.0 / dt)):
+            integrator.step()
+        errors.append(np.max(np.abs(np.array(integrator.state[1:3]) - expected)))
+    assert errors[1] <= 1e-11, errors  # dt = 1 ms
+    assert errors[0] / errors[1] >= 12 and errors[1] / errors[2] >= 12, errors  # 16 for order 4
+
+
+def test_simulate_splits_the_step_the_law_stops_in_as_stepping_does():
+    p = RigParams(k2=10.0, damping=0.2, x0=0.0, v0=1.0, axial_force=0.2)
+    law = _law_off_the_grid()
+    trajectory = simulate(p, 3.0, 1e-3, omega_law=law)
+    integrator = RigIntegrator(p, 1e-3, omega_law=law)
+    rows = [tuple(integrator.state)]
+    for _ in range(3000):
+        integrator.step()
+        rows.append(tuple(integrator.state))
+    for stepped, batch in zip(np.array(rows).T, (trajectory.theta, trajectory.x,
+                                                 trajectory.xdot, trajectory.z, trajectory.zdot)):
+        assert np.max(np.abs(stepped - batch)) <= 1e-12 * np.max(np.abs(stepped))
+    assert trajectory.theta[-1] == pytest.approx(law.angle(3.0), abs=1e-12)  # exact for a ramp
+
+
 def _run_laws():
     # A brake that stops the shaft inside the run (omega_law.at's kink), a
     # setpoint ramp that reaches its stop, a drive without a stop, a constant.
     return {'brake stops': torque_law(0.05, 0.3, 1.0),
             'setpoint': OmegaRamp(0.0, 3.0, -1.0, 2.9),
+            'setpoint between steps': _law_off_the_grid(),
             'drive': torque_law(3.0, -0.3, 1.0, 0.25),
             'constant': OmegaRamp(0.0, 3.0, 0.0)}
 
