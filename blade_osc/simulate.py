@@ -35,7 +35,8 @@ from .integrator import RigIntegrator, rk4_angle, rk4_hub
 from .omega_law import OmegaRamp, brake_law
 from .params import RigParams
 
-EXIT_TIME_TOLERANCE = 1e-10  # s
+# s: below RK4's own error in the exit time at 1 ms (~3e-11 s), so that is what it shows
+EXIT_TIME_TOLERANCE = 1e-12
 
 
 @dataclass(frozen=True)

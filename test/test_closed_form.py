@@ -478,13 +478,34 @@ def test_transient_iii_instability_and_exit():
         assert abs(closed_form(q, 10.0)[0]) < 0.3605  # 0.3604 at A = 0.5: "0.36" is rounded
 
 
+def dop853_exit(p, t_end):
+    """The first t with |x| = L, by a DOP853 event on the right-hand side written here."""
+    def rhs(t, s):
+        w = omega_law(p, t)
+        return [s[1], p.axial_force / p.mass - p.damping / p.mass * s[1]
+                - (p.k2 / p.mass - w * w) * s[0]]
+
+    def at_the_end(t, s):
+        return abs(s[0]) - p.half_length
+    at_the_end.terminal = True
+    sol = solve_ivp(rhs, (0.0, t_end), [p.x0, p.v0], method='DOP853', rtol=1e-13, atol=1e-15,
+                    events=at_the_end)
+    return float(sol.t_events[0][0])
+
+
+# The README's exit times of transient IV (Physics: What the tests show), s.
+README_IV_EXITS = {0.0: 0.825, 0.5: 0.958, 1.0: 1.125, 2.0: 1.538}
+
+
 @pytest.mark.parametrize('damping', DAMPINGS)
 def test_transient_iv_leaves_rod_monotonically(damping):
-    """ERRATA #21: with (x0, v0) = (0, 1), |x| reaches L = 1 within 0.83-1.54 s (rounded
-    to 10 ms: 0.8251 s at A = 0), and x grows monotonically (x' > 0 on a 41-point grid)
-    up to then."""
+    """ERRATA #21: with (x0, v0) = (0, 1), |x| reaches L = 1 within 0.83-1.54 s, at
+    the closed form's crossing (to 1e-9 s of a DOP853 event) and at the time the
+    README gives for this damping (to its 1 ms), and x grows monotonically (x' > 0
+    on a 41-point grid) up to then."""
     p = load_scenario('transient_iv', damping=damping).params
     t_exit = first_crossing(p, p.half_length, 3.0)
-    assert 0.825 <= t_exit < 1.545
+    assert abs(t_exit - dop853_exit(p, 3.0)) <= 1e-9
+    assert abs(t_exit - README_IV_EXITS[damping]) <= 1e-3
     v = closed_form(p, np.linspace(0.0, t_exit, 41))[1]
     assert np.all(v > 0)

@@ -23,7 +23,9 @@ from blade_osc.simulate import simulate
 
 RTOL, ATOL = 1e-13, 1e-15
 DAMPINGS = (0.0, 0.5, 1.0, 2.0)
-TOL_STATE = 1e-9  # max abs error vs the reference at dt = 1e-3 (x, xdot, z, zdot, theta)
+TOL_STATE = 1e-10  # max abs error vs the reference at dt = 1e-3 (measured: 8.1e-11, zdot)
+TOL_X = 5e-11  # the README's 'to <= 4e-11 in x' (measured: 3.8e-11)
+TOL_EXIT = 5e-11  # s, exit time at dt = 1e-3 (measured: 2.7e-11, transient III at A = 0)
 
 
 # -- independent reference ------------------------------------------------------
@@ -136,16 +138,17 @@ def test_simulate_matches_dop853(name, damping):
     p = params(name, damping=damping)
     traj = simulate(p, 10.0, 1e-3)
     ref = Reference(p, 10.0, exit=True)
-    # Same exit decision; where both leave the rod, the same exit time (1e-6 s).
+    # Same exit decision; where both leave the rod, the same exit time.
     if ref.t_exit is None:
         assert traj.t_exit is None
         assert traj.t[-1] == pytest.approx(10.0, abs=1e-12)
     else:
         assert traj.t_exit is not None
-        assert abs(traj.t_exit - ref.t_exit) <= 1e-6
+        assert abs(traj.t_exit - ref.t_exit) <= TOL_EXIT
     errors = max_errors(traj, ref)
     for key, error in errors.items():
         assert error <= TOL_STATE, (key, errors)
+    assert errors['x'] <= TOL_X, errors
 
 
 def test_transient_v_undamped_is_sin_t():
@@ -189,7 +192,9 @@ def test_exit_time_matches_event_location(damping, v0):
     for dt in (1e-3, 1e-2):
         traj = simulate(p, 10.0, dt)
         assert traj.t_exit is not None
-        assert abs(traj.t_exit - ref.t_exit) <= 1e-6, (dt, traj.t_exit, ref.t_exit)
+        # measured: 1.0e-11 s at 1 ms, 2.3e-10 s at 10 ms
+        assert abs(traj.t_exit - ref.t_exit) <= (TOL_EXIT if dt == 1e-3 else 1e-9), \
+            (dt, traj.t_exit, ref.t_exit)
         # The trajectory ends at the exit, on the correct end of the rod.
         assert traj.t[-1] == traj.t_exit
         assert abs(traj.x[-1] - side) <= 1e-9
@@ -255,7 +260,7 @@ def test_brake_law_stops_at_zero_and_stays():
     assert np.max(np.abs(traj.theta[after] - 15.0)) <= 1e-9
     # and the bead keeps following the reference across the stop
     errors = max_errors(traj, Reference(p, 15.0))
-    assert max(errors.values()) <= TOL_STATE, errors
+    assert max(errors.values()) <= 2e-10, errors  # over 15 s (measured: 1.2e-10, zdot)
 
 
 def test_brake_from_negative_speed_stops_at_zero():

@@ -556,7 +556,8 @@ def test_simulate_steps_the_richer_model():
         (integrator.omega()[1], *integrator.reactions())
     thrown = simulate(p.replace(brake_torque=-3.0, friction_static=0.05,
                                 friction_kinetic=0.05), 10.0, DT)
-    # At the exit time, located to EXIT_TIME_TOLERANCE = 1e-10 s at |x'| < 10 m/s.
+    # At the exit time, located to EXIT_TIME_TOLERANCE = 1e-12 s (and RK4's own
+    # error in it) at |x'| < 10 m/s.
     assert thrown.t_exit is not None and abs(thrown.x[-1]) == pytest.approx(1.0, abs=1e-9)
 
 
