@@ -219,21 +219,21 @@ class MonitorSteps(Entities):
 
     def _on_rig_interlock(self, msg: Bool) -> None:
         if self.core.on_rig_interlock(bool(msg.data)):
-            self.get_logger().error(
-                f'interlock latched: {self.core.interlock.reason}; braking with '
-                f'{self.core.config.max_brake_torque:g} N*m until ~/reset')
-            self._brake()
-            self._evaluate(publish=True)
+            self._latched()
 
     def _on_end_stop_hits(self, msg: UInt32) -> None:
         if self.core.on_end_stop_hits(int(msg.data)):
-            self._evaluate(publish=True)
-            self.get_logger().error(
-                f'interlock latched: {self.core.interlock.reason}; braking with '
-                f'{self.core.config.max_brake_torque:g} N*m until ~/reset')
-            self._brake()
-        else:
-            self._evaluate()
+            self._latched()
+
+    def _latched(self) -> None:
+        """The interlock just latched: brake, say why, and publish it all."""
+        self._brake()
+        self._log_latch()
+        self._evaluate(publish=True)
+
+    def _log_latch(self) -> None:
+        self.get_logger().error(f'interlock latched: {self.core.interlock.reason}; braking with '
+                                f'{self.core.config.max_brake_torque:g} N*m until ~/reset')
 
     def _on_command(self, topic: str, value: float) -> None:
         self.core.on_command(topic, value)
@@ -270,9 +270,7 @@ class MonitorSteps(Entities):
         assessment = self.core.assess(time.monotonic())
         if assessment.tripped:
             self._brake()
-            self.get_logger().error(f'interlock latched: {self.core.interlock.reason}; '
-                                    f'braking with {self.core.config.max_brake_torque:g} N*m '
-                                    'until ~/reset')
+            self._log_latch()
         if publish or assessment.levels != self._levels:
             array = DiagnosticArray(status=[
                 DiagnosticStatus(level=bytes([status.level]), name=status.name,
