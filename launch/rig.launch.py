@@ -22,12 +22,17 @@ def node_actions(share: str, scenario: str = '', use_loopback: bool = True):
     parameters = [os.path.join(share, 'config', 'rig.yaml')]
     if scenario:
         parameters.append(os.path.join(share, 'config', 'scenarios', f'{scenario}.yaml'))
+    # Each node applies the loopback profile itself (blade_osc.dds, which also
+    # drops ROS_LOCALHOST_ONLY and forces Fast DDS); off, it must be told so.
     environment = {}
     if use_loopback:
         profile = os.path.join(os.path.dirname(__import__('blade_osc.dds').dds.__file__),
                                'fastdds-loopback.xml')
         environment = {'FASTRTPS_DEFAULT_PROFILES_FILE': profile,
-                       'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
+                       'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
+                       'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
+    else:
+        environment = {'BLADE_OSC_DDS': 'network'}
     return [dict(package=PACKAGE, executable=executable, name=name, parameters=parameters,
                  additional_env=environment, output='screen')
             for executable, name in NODES]

@@ -388,6 +388,35 @@ def test_loopback_profile_allows_only_127_0_0_1():
     assert addresses and all(a.startswith('127.') for a in addresses), addresses
 
 
+@pytest.mark.parametrize('user, applied', [
+    ({}, True),
+    # A .bashrc's ROS_LOCALHOST_ONLY=1 made the sim bind 0.0.0.0 and the machine's address.
+    ({'ROS_LOCALHOST_ONLY': '1', 'ROS_STATIC_PEERS': '10.0.0.2', 'ROS_DISCOVERY_SERVER': 'x',
+      'ROS_SUPER_CLIENT': 'true', 'FASTDDS_ENVIRONMENT_FILE': '/etc/fastdds.json',
+      'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'},
+     True),
+    ({'FASTRTPS_DEFAULT_PROFILES_FILE': 'PROFILE', 'ROS_LOCALHOST_ONLY': '1'}, True),
+    ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/home/me/my_profile.xml', 'ROS_LOCALHOST_ONLY': '1'},
+     False),
+    ({'BLADE_OSC_DDS': 'network', 'ROS_LOCALHOST_ONLY': '1'}, False),
+])
+def test_use_loopback_profile_overrides_what_would_leave_loopback(user, applied):
+    """Every executable calls it before rclpy starts: whatever the user's shell
+    holds, the nodes use the profile on Fast DDS, unless told otherwise."""
+    from blade_osc.dds import OVERRIDING, PROFILE, use_loopback_profile
+    environ = {key: str(PROFILE) if value == 'PROFILE' else value for key, value in user.items()}
+    assert use_loopback_profile(environ) is applied
+    if not applied:
+        assert environ == {key: str(PROFILE) if value == 'PROFILE' else value
+                           for key, value in user.items()}  # the user's choice, untouched
+        return
+    assert environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(PROFILE)
+    assert environ['FASTDDS_DEFAULT_PROFILES_FILE'] == str(PROFILE)
+    assert environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
+    assert environ['RMW_IMPLEMENTATION'] == 'rmw_fastrtps_cpp'
+    assert not set(OVERRIDING) & set(environ)
+
+
 def test_session_environment_is_loopback():
     assert os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(conftest.LOOPBACK_PROFILE)
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'

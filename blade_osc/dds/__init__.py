@@ -12,18 +12,26 @@ import os
 from pathlib import Path
 
 PROFILE = Path(__file__).with_name('fastdds-loopback.xml')
+# Variables that make rmw or Fast DDS open transports or peers of their own
+# beside the profile's: ROS_LOCALHOST_ONLY=1 (in many a .bashrc) made the sim
+# bind 0.0.0.0 and the machine's address; the others point discovery elsewhere.
+OVERRIDING = ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER',
+              'ROS_SUPER_CLIENT', 'FASTDDS_ENVIRONMENT_FILE')
 
 
 def use_loopback_profile(environ=os.environ) -> bool:
     """Point Fast DDS at the loopback-only profile; True if it did."""
     if environ.get('BLADE_OSC_DDS', 'loopback') == 'network':
         return False
-    if environ.get('FASTRTPS_DEFAULT_PROFILES_FILE'):
+    if environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', str(PROFILE)) != str(PROFILE):
         return False  # the user's own profile wins
     environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(PROFILE)
     environ['FASTDDS_DEFAULT_PROFILES_FILE'] = str(PROFILE)  # the name newer Fast DDS reads
     # LOCALHOST would make rmw_fastrtps add its own UDP transport on 0.0.0.0
     # next to the profile's, which puts traffic back on the network.
     environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'
-    environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+    for name in OVERRIDING:
+        environ.pop(name, None)
+    # The profile is Fast DDS's: another rmw would ignore it and use the network.
+    environ['RMW_IMPLEMENTATION'] = 'rmw_fastrtps_cpp'
     return True
