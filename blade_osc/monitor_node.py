@@ -123,9 +123,11 @@ class MonitorSteps(Entities):
                                      lambda msg: self._on_command('omega_cmd', msg.data),
                                      reliable))
         topic = self.get_parameter('rig_interlock_topic').value
+        self._rig_interlock_sub = None
         if topic:
             try:
-                own(self.create_subscription(Bool, topic, self._on_rig_interlock, latched))
+                self._rig_interlock_sub = own(self.create_subscription(
+                    Bool, topic, self._on_rig_interlock, latched))
             except InvalidTopicNameException as error:
                 raise ConfigError(f'rig_interlock_topic = {topic!r}: {error}') from None
         # Remappable like any topic; the sim's ~/end_stop_hits.
@@ -146,6 +148,9 @@ class MonitorSteps(Entities):
                               clock=steady)]
         self.active = True
         self._levels = self._safe = None  # publish both at once
+        if self.core.take_over_rig_latch():  # reported while this monitor was inactive
+            self._brake()
+            self._log_latch()
         self._evaluate(publish=True)
         config = self.core.config
         self.get_logger().info(
@@ -192,6 +197,9 @@ class MonitorSteps(Entities):
     def _apply_parameters(self, changes) -> None:
         if self._ready:
             self.core.set_config(self._changed_config(changes))
+            if self.active and self.core.take_over_rig_latch():  # interlock none -> brake
+                self._brake()
+                self._log_latch()
             self._evaluate(publish=True)
 
     # -- inputs -------------------------------------------------------------
@@ -217,12 +225,15 @@ class MonitorSteps(Entities):
         self.core.on_reaction(time.monotonic(), msg.wrench.force.y)
         self._evaluate()
 
+    # While inactive the reports are kept but latch nothing, as nothing is assessed.
     def _on_rig_interlock(self, msg: Bool) -> None:
-        if self.core.on_rig_interlock(bool(msg.data)):
+        if self.core.on_rig_interlock(bool(msg.data), take_over=self.active):
             self._latched()
+        else:
+            self._evaluate()  # ~/safe may wait for this report
 
     def _on_end_stop_hits(self, msg: UInt32) -> None:
-        if self.core.on_end_stop_hits(int(msg.data)):
+        if self.core.on_end_stop_hits(int(msg.data), trip=self.active):
             self._latched()
 
     def _latched(self) -> None:
@@ -288,12 +299,21 @@ class MonitorSteps(Entities):
                                           nanosec=nanoseconds % 1_000_000_000)
             self._publish(self.diagnostics_pub, array)
             self._levels = assessment.levels
-        if assessment.safe != self._safe:
-            self._publish(self.safe_pub, Bool(data=assessment.safe))
-            self._safe = assessment.safe
+        # Not safe while the sim's report of its latch has not come yet: DDS
+        # does not order topics, and the state may arrive before a latch a
+        # previous monitor left, which this one is about to take over.
+        # (Asked only on the way to true: a report that comes later latches anyway.)
+        safe = assessment.safe and (self._safe is True or not self._awaiting_rig_report())
+        if safe != self._safe:
+            self._publish(self.safe_pub, Bool(data=safe))
+            self._safe = safe
         if self.core.interlock.latched != self._interlocked:
             self._interlocked = self.core.interlock.latched
             self._publish(self.interlock_pub, Bool(data=self._interlocked))
+
+    def _awaiting_rig_report(self) -> bool:
+        return (self._rig_interlock_sub is not None and self.core.rig_interlocked is None
+                and self.count_publishers(self._rig_interlock_sub.topic_name) > 0)
 
     def _on_reset(self, request, response):
         response.success, response.message = self.core.reset_interlock(time.monotonic())

@@ -183,10 +183,13 @@ def starting_law_problem(params: RigParams, max_brake_torque: float,
     The brake_torque parameter is the rig's first command, at start and at
     every reset, and omega0 its speed then: beyond max_brake_torque or
     max_omega, the limits would bind the commands only."""
+    # ros2 param set/load send one parameter at a time: say how to change both.
     if abs(params.brake_torque) > max_brake_torque:
         return (f'brake_torque = {params.brake_torque:g} N*m: the starting command must '
-                f'satisfy |brake_torque| <= max_brake_torque = {max_brake_torque:g} N*m')
+                f'satisfy |brake_torque| <= max_brake_torque = {max_brake_torque:g} N*m (to '
+                'change both, raise max_brake_torque first or set both in one atomic call)')
     if params.omega0 > max_omega:
         return (f'omega0 = {params.omega0:g} rad/s: the starting speed must satisfy '
-                f'omega0 <= max_omega = {max_omega:g} rad/s')
+                f'omega0 <= max_omega = {max_omega:g} rad/s (to change both, raise max_omega '
+                'first or set both in one atomic call)')
     return None

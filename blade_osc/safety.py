@@ -348,6 +348,8 @@ class SafetyMonitor:
         # Whether this monitor has latched or been reset yet: until then a
         # latch the rig reports is a previous monitor's (on_rig_interlock).
         self.interlock_decided = False
+        # The rig's last report of the latch it obeys (on_rig_interlock); None before any.
+        self.rig_interlocked: bool | None = None
         # The rig's count of end-stop impacts last seen (on_end_stop_hits); None before any.
         self.end_stop_hits: int | None = None
 
@@ -422,33 +424,43 @@ class SafetyMonitor:
         self._forecast_due = True
         return True
 
-    def on_rig_interlock(self, engaged: bool) -> bool:
-        """The rig's own report of its interlock (the sim's ~/interlocked).
-        Engaged before this monitor has latched or been reset, it is a latch
-        a previous monitor left: take it over, so that this monitor reports it
-        latched, its forecast assumes the brake, and its ~/reset releases it,
-        as a restarted panel shows a safety relay's latch. After that the
-        rig's latch is this monitor's own: a report sent before a ~/reset and
-        delivered after it must not latch again. With interlock 'none' this
-        monitor latches nothing. True if the latch was taken over."""
-        if not engaged or self.interlock_decided or self.config.interlock != 'brake':
+    def on_rig_interlock(self, engaged: bool, take_over: bool = True) -> bool:
+        """The rig's own report of its interlock (the sim's ~/interlocked),
+        kept, and with take_over the latch taken over if it is a previous
+        monitor's (take_over_rig_latch). True if it was."""
+        self.rig_interlocked = bool(engaged)
+        return take_over and self.take_over_rig_latch()
+
+    def take_over_rig_latch(self) -> bool:
+        """A latch the rig reports before this monitor has latched or been
+        reset is a previous monitor's: take it over, so that this monitor
+        reports it latched, its forecast assumes the brake, and its ~/reset
+        releases it, as a restarted panel shows a safety relay's latch. After
+        that the rig's latch is this monitor's own: a report sent before a
+        ~/reset and delivered after it must not latch again. In interlock
+        mode 'none' nothing is taken over (until the mode is 'brake': the node
+        asks again then, and on activation). True if the latch was taken over."""
+        if not self.rig_interlocked or self.interlock_decided or self.config.interlock != 'brake':
             return False
         return self._trip('the rig was already interlocked (a previous monitor\'s latch)')
 
-    def on_end_stop_hits(self, hits: int) -> bool:
+    def on_end_stop_hits(self, hits: int, trip: bool = True) -> bool:
         """The rig's count of impacts on the end stops (the sim's
-        ~/end_stop_hits). A rise is an impact, |x| = L within a step, and it
-        trips the interlock like a sample at |x| >= L: in bounce mode the bead
-        leaves the stop within the step, so no sample need show it. The first
-        count seen is the baseline (impacts before this monitor ran are
-        history: a latch they caused is taken over by on_rig_interlock), and
-        a count that falls is a new sim. True if the interlock tripped."""
+        ~/end_stop_hits). A new count above 0 is an impact, |x| = L within a
+        step, and trips the interlock like a sample at |x| >= L: in bounce
+        mode the bead leaves the stop within the step, so no sample need show
+        it. That holds for a count that rises and for one that falls, which
+        is a new sim that has already counted impacts since this monitor last
+        heard (a reader keeps only the latest count). The first count seen is
+        the baseline: impacts before this monitor ran are history, and a
+        latch they caused is taken over by on_rig_interlock. Without trip
+        (an inactive monitor) only the count is kept. True if it tripped."""
         previous, self.end_stop_hits = self.end_stop_hits, hits
-        if previous is None or hits <= previous:
+        if not trip or previous is None or hits == previous or hits == 0:
             return False
         return self.config.interlock == 'brake' and self._trip(
-            f'end stop hit: |x| reached L ({hits - previous} impact(s); {hits} since the sim '
-            'started)')
+            f'end stop hit: |x| reached L ({hits} impact(s) since the sim started; '
+            f'{previous} before)')
 
     def update_forecast(self) -> Forecast | None:
         """Re-run the forecast if the state or the command changed since the last."""

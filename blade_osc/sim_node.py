@@ -251,10 +251,13 @@ class SimRig(Entities):
                 raise ConfigError(f'interlock_topic = {get("interlock_topic")!r}: {error}') \
                     from None
         # What the sim obeys now, for a monitor started after a latch that its
-        # predecessor left (it has no other way to learn of it).
-        self.interlocked_pub = self._publisher(
+        # predecessor left (it has no other way to learn of it). Not a
+        # lifecycle publisher: an inactive sim still obeys and releases the
+        # latch, and a report dropped then would leave a stale one cached.
+        self.interlocked_pub = self._own(self.create_publisher(
             Bool, '~/interlocked', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                                              durability=DurabilityPolicy.TRANSIENT_LOCAL))
+                                              durability=DurabilityPolicy.TRANSIENT_LOCAL)))
+        self.interlocked_pub.publish(Bool(data=self.emulator.interlocked))
         # An impact, which in bounce mode no published sample need show (the
         # bead leaves the stop within the step): the monitor's interlock trips on it.
         self.end_stop_hits_pub = self._publisher(
@@ -294,7 +297,6 @@ class SimRig(Entities):
                                                    self._publish_markers, clock=steady)
         self.active = True
         # A lifecycle publisher dropped whatever came while inactive.
-        self.interlocked_pub.publish(Bool(data=self.emulator.interlocked))
         self._publish_end_stop_hits()
         self._start_pacer()
         # The first sample (t = 0, or the initial state of a configure): not a

@@ -171,6 +171,46 @@ def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
         processes.stop_all()
 
 
+def test_an_inactive_sim_reports_a_release_of_the_interlock(tmp_path):
+    """The sim obeys the monitor's ~/interlock in every state, and its
+    ~/interlocked says so in every state: a release while inactive, dropped by
+    a lifecycle publisher, would leave true cached for a monitor started later."""
+    from lifecycle_msgs.msg import Transition
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Bool
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    processes = rp.Processes()
+    probe = None
+    try:
+        sim = processes.start(LifecycleProcess('sim_node', ['--ros-args'], tmp_path / 'sim.log'))
+        probe = rp.Probe('lifecycle_interlock_probe')
+        interlock = probe.node.create_publisher(Bool, '/blade_monitor/interlock', latched)
+        reports = []
+        probe.node.create_subscription(Bool, '/blade_sim/interlocked',
+                                       lambda msg: reports.append(msg.data), latched)
+        life = Lifecycle(probe, 'blade_sim')
+        life.wait_for_services(sim)
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        assert life.transition(Transition.TRANSITION_ACTIVATE)
+        interlock.publish(Bool(data=True))
+        rp.wait_until(lambda: reports and reports[-1] is True, 'the sim interlocked',
+                      alive=sim.assert_alive)
+        assert life.transition(Transition.TRANSITION_DEACTIVATE)
+        interlock.publish(Bool(data=False))
+        rp.wait_until(lambda: reports[-1] is False, 'the release reported while inactive',
+                      alive=sim.assert_alive)
+        late = []  # a monitor started now
+        probe.node.create_subscription(Bool, '/blade_sim/interlocked',
+                                       lambda msg: late.append(msg.data), latched)
+        rp.wait_until(lambda: late, 'the late joiner served', alive=sim.assert_alive)
+        assert late == [False]
+    finally:
+        if probe is not None:
+            probe.close()
+        processes.stop_all()
+
+
 def test_sim_configure_fails_on_bad_parameters(tmp_path):
     from lifecycle_msgs.msg import Transition
     processes = rp.Processes()

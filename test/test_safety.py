@@ -424,18 +424,46 @@ def test_a_bounce_on_the_end_stop_trips_though_no_sample_shows_it():
     assert counting.reset_interlock(2.0) == (True, 'interlock released')  # an event, not a state
 
 
-def test_end_stop_hits_start_from_a_baseline_and_a_new_sim_restarts_it():
+def test_end_stop_hits_start_from_a_baseline_and_every_new_count_is_an_impact():
     monitor = fed(SafetyMonitor(MonitorConfig()), 0.0)
     assert not monitor.on_end_stop_hits(3)  # before this monitor: history
     assert not monitor.on_end_stop_hits(3) and not monitor.interlock.latched
-    assert monitor.on_end_stop_hits(4) and '1 impact(s); 4 since' in monitor.interlock.reason
+    assert monitor.on_end_stop_hits(4) and '4 impact(s) since the sim started; 3 before' in \
+        monitor.interlock.reason
     assert monitor.reset_interlock(0.0)[0]
-    assert not monitor.on_end_stop_hits(0)  # a new sim
+    assert not monitor.on_end_stop_hits(0)  # a new sim, no impact yet
     assert monitor.on_end_stop_hits(1) and monitor.interlock.latched
     assert monitor.assess(0.0).statuses[0].values['end_stop_hits'] == '1'
+    # A new sim that hit a stop before this monitor heard from it (a reader keeps
+    # only the latest count): fewer than before, but impacts all the same.
+    restarted = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    restarted.on_end_stop_hits(3)
+    assert restarted.on_end_stop_hits(2) and restarted.interlock.latched
+    # Inactive (a lifecycle monitor): the count is kept, nothing trips.
+    inactive = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    inactive.on_end_stop_hits(0)
+    assert not inactive.on_end_stop_hits(1, trip=False) and not inactive.interlock.latched
+    assert not inactive.on_end_stop_hits(1) and inactive.end_stop_hits == 1
     reporting = fed(SafetyMonitor(MonitorConfig(interlock='none')), 0.0)
     reporting.on_end_stop_hits(0)
     assert not reporting.on_end_stop_hits(1) and not reporting.interlock.latched
+
+
+def test_a_latch_reported_while_the_mode_was_none_or_inactive_is_taken_over_later():
+    """The sim reports its latch once (transient local): it is kept, and taken
+    over when the monitor can, on activation or when interlock turns brake."""
+    monitor = fed(SafetyMonitor(MonitorConfig(interlock='none')), 0.0)
+    assert not monitor.on_rig_interlock(True) and not monitor.interlock.latched
+    monitor.set_config(monitor.config.replace(interlock='brake'))
+    assert monitor.take_over_rig_latch() and monitor.interlock.latched
+    inactive = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    assert not inactive.on_rig_interlock(True, take_over=False)
+    assert not inactive.interlock.latched and inactive.rig_interlocked is True
+    assert inactive.take_over_rig_latch() and inactive.interlock.latched  # on activation
+    released = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    released.on_rig_interlock(True, take_over=False)
+    assert not released.on_rig_interlock(False, take_over=False)
+    assert not released.take_over_rig_latch()  # the latest report counts
 
 
 def test_commands_feed_the_forecast_and_refused_ones_are_ignored():
