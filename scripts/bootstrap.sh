@@ -59,7 +59,8 @@ make_venv() {
     local python=$1 errors
     errors=$(mktemp)
     rm -rf "$VENV"
-    if "$python" -m venv "$VENV" >/dev/null 2>"$errors"; then
+    # Debian's venv says what is missing on stdout, not stderr: keep both.
+    if "$python" -m venv "$VENV" >"$errors" 2>&1; then
         rm -f "$errors"
         return 0
     fi
@@ -113,6 +114,9 @@ fingerprint() {  # fingerprint MODE FILE...: what an install of MODE depends on
 }
 
 stamp_matches() { [[ -f $VENV/.blade_osc-stamp-$1 && $(cat "$VENV/.blade_osc-stamp-$1") == "$2" ]]; }
+
+# Sourced (test_bootstrap.py), only the functions above are defined.
+[[ ${BASH_SOURCE[0]} == "$0" ]] || return 0
 
 if ! venv_ok; then
     PY=$(pick_python)
