@@ -67,6 +67,13 @@ class GovernorConfig:
             return abs(omega) <= self.omega_goal
         return abs(omega) >= self.omega_goal
 
+    def final_torque(self) -> float | None:
+        """The command at the goal: torque 0, which holds the speed reached
+        (the rig keeps the last command, and a brake or drive left on would
+        carry the shaft past the goal), or None for a spin-down to rest,
+        which the last brake holds by itself."""
+        return None if self.direction == 'down' and self.omega_goal == 0.0 else 0.0
+
 
 def choose_torque(config: GovernorConfig, omega: float, x: float, xdot: float,
                   period: float = 0.0) -> float:

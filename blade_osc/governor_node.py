@@ -8,8 +8,9 @@ Each joint_states sample (omega, x, xdot) yields one brake_torque command
 (reliable, depth 10; > 0 brakes, < 0 drives), so the controller runs at the
 simulator's publish_rate in sim time. reaction_wrench gives the measured R_y,
 whose peak the governor reports. Once |omega| has reached omega_goal it logs
-"done" (for a spin-up it first commands torque 0, which holds the speed; a
-brake holds a stopped shaft by itself) and exits with 0; Ctrl-C exits with 1.
+"done" (unless it braked to rest, it first commands torque 0, which holds the
+speed; a brake holds a stopped shaft by itself) and exits with 0; Ctrl-C
+exits with 1.
 
 Parameters (the rig ones default to config/rig.yaml, so --params-file
 config/rig.yaml or a scenario file works as for the other nodes):
@@ -115,8 +116,9 @@ class GovernorNode(Node):
 
     def _finish(self, t: float, omega: float) -> None:
         self.done = True
-        if self.config.direction == 'up':
-            self.publisher.publish(Float64(data=0.0))  # hold the speed reached
+        final = self.config.final_torque()
+        if final is not None:
+            self.publisher.publish(Float64(data=final))
         acked = self.publisher.wait_for_all_acked(Duration(seconds=5.0))
         self.get_logger().info(
             f'done: |omega| = {abs(omega):.4f} rad/s at t = {t:.3f} s after {self.commands} '

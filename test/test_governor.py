@@ -72,7 +72,7 @@ def test_constant_brakes_against_the_limit():
 def closed_loop(delay_samples: int, t_end: float = 3.0, params=None, **changes):
     """The governor driving the emulator: one command per 10 ms sample, applied
     `delay_samples` samples late (the ROS round trip), until the goal speed
-    (then torque 0, as the node does for a spin-up). Returns the peak |R_y|
+    (then the node's final command, GovernorConfig.final_torque). Returns the peak |R_y|
     over every 1 ms step before the goal, the time the goal was reached, the
     torques and the emulator."""
     cfg = config(**changes)
@@ -83,7 +83,8 @@ def closed_loop(delay_samples: int, t_end: float = 3.0, params=None, **changes):
         omega, _ = emulator.omega()
         if cfg.reached(omega) and t_goal == math.inf:
             t_goal = emulator.t
-            emulator.command_brake_torque(0.0)
+            if cfg.final_torque() is not None:
+                assert emulator.command_brake_torque(cfg.final_torque()) is None
         if t_goal == math.inf:
             queue.append(choose_torque(cfg, omega, x, xdot, SAMPLE_STEPS * DT))
             if len(queue) > delay_samples:
@@ -158,6 +159,19 @@ def test_spin_up_stays_inside_the_limit():
     assert t_goal < 2.0 and min(torques) < 0.0  # it drove
     assert emulator.omega() == (5.0, 0.0)
     assert abs(emulator.state[1]) < params.half_length and emulator.end_stop_hits == 0
+
+
+def test_a_spin_down_to_a_speed_holds_it():
+    """Transient V's rig (no brake of its own) braked from 3 to 2 rad/s: at
+    the goal the governor commands torque 0, and the shaft keeps the speed it
+    reached (left braking, it ran on to rest: 0 rad/s at 6 s)."""
+    params = load_scenario('transient_v').params
+    cfg = config(omega_goal=2.0)
+    assert cfg.final_torque() == 0.0 and config().final_torque() is None
+    _, t_goal, torques, emulator = closed_loop(0, 6.0, params, omega_goal=2.0)
+    assert t_goal < 1.0 and max(torques) > 0.0  # it braked
+    omega, omega_dot = emulator.omega()
+    assert omega_dot == 0.0 and 1.9 <= omega <= 2.0, omega
 
 
 def test_config_is_validated():
