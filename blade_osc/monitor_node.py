@@ -51,7 +51,7 @@ from std_msgs.msg import Bool, Float64, UInt32
 from std_srvs.srv import Trigger
 
 from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
-                           rig_parameter_specs, run_node)
+                           rig_parameter_specs, run_node, tool_parameter_names)
 from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor
 from .scenarios import config_dir, read_ros_parameters
 from .sim_node import HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS
@@ -176,7 +176,7 @@ class MonitorSteps(Entities):
         self._names = list(specs)  # MonitorConfig's
         specs.update({name: (defaults.get(name, value), *rest)
                       for name, (value, *rest) in TOPIC_PARAMETERS.items()})
-        declare_checked(self, specs, known_elsewhere=set(defaults))
+        declare_checked(self, specs, known_elsewhere=set(defaults) | tool_parameter_names())
 
     def _changed_config(self, changes) -> MonitorConfig:
         return self.core.config.replace(

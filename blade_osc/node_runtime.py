@@ -51,6 +51,14 @@ def rig_parameter_specs(defaults: dict, read_only: set) -> dict:
             for name, spec in ALL_FIELDS.items()}
 
 
+def tool_parameter_names() -> set:
+    """The parameters of the package's governor and player: a "/**" file
+    shared by every node of the rig may hold them, which is no typo."""
+    from .governor_node import parameter_defaults
+    from .player_node import PARAMETERS
+    return set(parameter_defaults()) | set(PARAMETERS)
+
+
 def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> None:
     """Declare every parameter of specs {name: (default, description, bounds,
     read_only)}, refusing to start (ConfigError naming the key) on a

@@ -40,6 +40,7 @@ from .player import TOPICS, Profile, load_profile, scenario_profile  # noqa: E40
 from .scenarios import scenario_names  # noqa: E402
 
 ACK_TIMEOUT = 5.0  # s (wall): how long to wait for the simulator to acknowledge the last command
+PARAMETERS = {'resend_period': 0.1}  # s of sim time between repeats of the value in force (0: never)
 
 
 class PlayerNode(Node):
@@ -53,7 +54,8 @@ class PlayerNode(Node):
         self.sent_at = None  # sim time of the last publication, s
         # Re-sending the value in force keeps a simulator with a command
         # timeout (a dead-man's switch) obeying; a repeat changes nothing else.
-        self.resend_period = self.declare_parameter('resend_period', 0.1).value  # s, 0: never
+        self.resend_period = self.declare_parameter('resend_period',
+                                                    PARAMETERS['resend_period']).value
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.publisher = self.create_publisher(Float64, profile.topic, reliable)
         self.create_subscription(Clock, '/clock', self._on_clock, reliable)

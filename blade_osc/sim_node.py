@@ -52,7 +52,8 @@ from .cdr_template import CdrTemplate
 from .emulator import END_STOPS, Emulator, Faults, Limits
 from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometry
 from .node_runtime import (ConfigError, Entities, Managed, WakeupThread, declare_checked,
-                           rig_parameter_specs, run_node, use_realtime_priority)
+                           rig_parameter_specs, run_node, tool_parameter_names,
+                           use_realtime_priority)
 from .pacing import Pacer
 from .params import ALL_FIELDS, RigParams, starting_law_problem
 from .scenarios import config_dir, read_ros_parameters
@@ -375,7 +376,7 @@ class SimRig(Entities):
         specs.update({name: (defaults.get(name, value), description, bounds, read_only)
                       for name, (value, description, bounds, read_only)
                       in SIM_PARAMETERS.items()})
-        declare_checked(self, specs, known_elsewhere=set(defaults))
+        declare_checked(self, specs, known_elsewhere=set(defaults) | tool_parameter_names())
 
     def _value(self, name: str):
         return self.get_parameter(name).value

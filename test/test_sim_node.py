@@ -1183,6 +1183,27 @@ def _start_refused(tmp_path, name, yaml_text=None, extra=()):
                             stderr=subprocess.PIPE, text=True, cwd=REPO)
 
 
+def test_a_params_file_shared_with_the_governor_and_player_starts_every_node(sims, tmp_path):
+    """One "/**" file for the whole rig: the governor's and the player's keys
+    are no typos to the sim and the monitor (a key no node knows still is)."""
+    sims.stop()
+    shared = tmp_path / 'rig.yaml'
+    shared.write_text('/**:\n  ros__parameters:\n    k2: 9.0\n    ry_target: 5.0\n'
+                      '    omega_goal: 1.0\n    resend_period: 0.2\n')
+    nodes = [NodeProcess(module, ['--ros-args', '--params-file', str(shared)],
+                         tmp_path / f'{module}.log') for module in ('sim_node', 'monitor_node')]
+    try:
+        deadline = time.monotonic() + STARTUP_TIMEOUT
+        for node, ready in zip(nodes, ('rig running', 'monitoring')):
+            while ready not in node.output():
+                node.assert_alive()
+                assert time.monotonic() < deadline, node.output()[-2000:]
+                time.sleep(0.1)
+    finally:
+        codes = [node.stop() for node in nodes]
+    assert codes == [0, 0], [node.output()[-2000:] for node in nodes]
+
+
 def test_bad_configurations_refuse_to_start_naming_the_problem(sims, tmp_path):
     sims.stop()  # none of these may meet a running sim
     cases = {
