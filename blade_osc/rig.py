@@ -250,12 +250,25 @@ def bag_peaks(bag: Path) -> tuple[float, float]:
     return peak_x, peak_r_y
 
 
+def run_label(args) -> str:
+    return args.scenario + (f' with the profile {args.profile} on {args.topic}'
+                            if args.profile else '')
+
+
+def figure_model(args) -> str | None:
+    """The scenario whose closed form the figure may show: none when a profile
+    drove the shaft, as the scenario's brake law then is not what ran."""
+    return None if args.profile else args.scenario
+
+
 def draw_figure(args) -> Path | None:
-    """The paper's panels of the recorded run, with the scenario's closed form."""
+    """The paper's panels of the recorded run, with the scenario's closed form
+    where it is the model of the run."""
     from .plot import build, write_png
     path = args.output / 'figure.png'
     try:
-        fig, _ = build(str(args.output / 'bag'), args.scenario)
+        fig, _ = build(str(args.output / 'bag'), figure_model(args),
+                       half_length=load_scenario(args.scenario).params.half_length)
     except (ValueError, FileNotFoundError) as error:
         print(f'rig: no figure: {error}', file=sys.stderr)
         return None
@@ -330,7 +343,7 @@ def main(argv=None) -> int:
                         else bag_peaks(args.output / 'bag'))
     level = ('none (no monitor)' if args.no_monitor
              else LEVEL_NAMES.get(watcher.worst_level, '?'))
-    print(f'summary: {args.scenario}, sim time {watcher.t:.3f} s, bead reached the end stop at '
+    print(f'summary: {run_label(args)}, sim time {watcher.t:.3f} s, bead reached the end stop at '
           f't = {t_exit}, peak |x| = {peak_x:.4f} m, peak |R_y| = {peak_r_y:.3f} N, '
           f'worst monitor level {level}')
     if not args.no_record:

@@ -89,6 +89,18 @@ def test_rig_refuses_an_existing_run_directory(tmp_path):
     assert code == 2 and 'exists already' in output
 
 
+def test_a_profile_run_is_drawn_without_the_scenarios_closed_form(tmp_path):
+    """With --profile the player drives the shaft, so the scenario's brake law
+    is not what ran: its closed form is not drawn, and the summary names the profile."""
+    from blade_osc import rig
+    plain = rig.parse_args(['-o', str(tmp_path / 'a')])
+    driven = rig.parse_args(['--profile', 'omega_steps', '--topic', 'omega_cmd',
+                             '-o', str(tmp_path / 'b')])
+    assert rig.figure_model(plain) == plain.scenario
+    assert rig.figure_model(driven) is None
+    assert rig.run_label(driven) == f'{driven.scenario} with the profile omega_steps on omega_cmd'
+
+
 def test_writers_matched_waits_for_the_sims_own_match_counts():
     """The rig un-pauses only once the sim's diagnostics say its writers have
     matched every expected subscription (the graph alone can run ahead)."""
