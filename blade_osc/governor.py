@@ -36,6 +36,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .scenarios import config_dir, read_ros_parameters
+
 DIRECTIONS = ('down', 'up')
 
 
@@ -112,3 +114,22 @@ def reaction_y(config: GovernorConfig, omega: float, x: float, xdot: float,
     sense = -1.0 if omega < 0.0 else 1.0
     omega_dot = -sense * torque / config.shaft_inertia
     return config.mass * (2.0 * omega * xdot + omega_dot * x)
+
+
+NODE_NAME = 'blade_governor'
+
+
+def parameter_defaults() -> dict:
+    """The node's parameters, {name: (default, description)}: here, without
+    rclpy, so that the sim and the monitor can know them (node_runtime)."""
+    rig = read_ros_parameters(config_dir() / 'rig.yaml', node_name=NODE_NAME)
+    return {
+        'ry_target': (float(rig['ry_limit']), 'keep |R_y| below this, N'),
+        'margin': (0.1, 'aim at (1 - margin) * ry_target'),
+        'direction': ('down', 'down: brake towards omega_goal; up: drive towards it'),
+        'omega_goal': (0.0, 'the shaft speed to reach, rad/s'),
+        'max_brake_torque': (float(rig['max_brake_torque']),
+                             'largest |torque| commanded, N*m'),
+        'mass': (float(rig['mass']), 'mass m of the bead, kg'),
+        'shaft_inertia': (float(rig['shaft_inertia']), 'axial moment of inertia J_z, kg*m^2'),
+    }

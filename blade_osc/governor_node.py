@@ -38,26 +38,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from .governor import GovernorConfig, choose_torque  # noqa: E402
+from .governor import NODE_NAME, GovernorConfig, choose_torque, parameter_defaults  # noqa: E402
 from .node_runtime import ConfigError, run_node  # noqa: E402
-from .scenarios import config_dir, read_ros_parameters  # noqa: E402
-
-NODE_NAME = 'blade_governor'
-
-
-def parameter_defaults() -> dict:
-    rig = read_ros_parameters(config_dir() / 'rig.yaml', node_name=NODE_NAME)
-    return {
-        'ry_target': (float(rig['ry_limit']), 'keep |R_y| below this, N'),
-        'margin': (0.1, 'aim at (1 - margin) * ry_target'),
-        'direction': ('down', 'down: brake towards omega_goal; up: drive towards it'),
-        'omega_goal': (0.0, 'the shaft speed to reach, rad/s'),
-        'max_brake_torque': (float(rig['max_brake_torque']),
-                             'largest |torque| commanded, N*m'),
-        'mass': (float(rig['mass']), 'mass m of the bead, kg'),
-        'shaft_inertia': (float(rig['shaft_inertia']), 'axial moment of inertia J_z, kg*m^2'),
-    }
-
 
 class GovernorNode(Node):
     def __init__(self):

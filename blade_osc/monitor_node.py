@@ -299,11 +299,10 @@ class MonitorSteps(Entities):
                                           nanosec=nanoseconds % 1_000_000_000)
             self._publish(self.diagnostics_pub, array)
             self._levels = assessment.levels
-        # Not safe while the sim's report of its latch has not come yet: DDS
-        # does not order topics, and the state may arrive before a latch a
-        # previous monitor left, which this one is about to take over.
-        # (Asked only on the way to true: a report that comes later latches anyway.)
-        safe = assessment.safe and (self._safe is True or not self._awaiting_rig_report())
+        # Not safe while the sim's report of its latch may still be on its
+        # way: DDS does not order topics, and the state may arrive before a
+        # latch a previous monitor left, which this one is about to take over.
+        safe = assessment.safe and not self._awaiting_rig_report()
         if safe != self._safe:
             self._publish(self.safe_pub, Bool(data=safe))
             self._safe = safe
@@ -312,8 +311,15 @@ class MonitorSteps(Entities):
             self._publish(self.interlock_pub, Bool(data=self._interlocked))
 
     def _awaiting_rig_report(self) -> bool:
-        return (self._rig_interlock_sub is not None and self.core.rig_interlocked is None
-                and self.count_publishers(self._rig_interlock_sub.topic_name) > 0)
+        """No report of the sim's latch yet, within stale_timeout of the first
+        data: the sim publishes it from configure on, so it comes with the
+        state; a rig without it (not this package's sim) is safe that much
+        later. A bound in time, not the graph, which may list a publisher
+        that never delivers."""
+        core = self.core
+        return (self._rig_interlock_sub is not None and core.rig_interlocked is None
+                and core.first_received is not None
+                and time.monotonic() - core.first_received <= core.config.stale_timeout)
 
     def _on_reset(self, request, response):
         response.success, response.message = self.core.reset_interlock(time.monotonic())

@@ -54,8 +54,8 @@ def rig_parameter_specs(defaults: dict, read_only: set) -> dict:
 def tool_parameter_names() -> set:
     """The parameters of the package's governor and player: a "/**" file
     shared by every node of the rig may hold them, which is no typo."""
-    from .governor_node import parameter_defaults
-    from .player_node import PARAMETERS
+    from .governor import parameter_defaults
+    from .player import PARAMETERS
     return set(parameter_defaults()) | set(PARAMETERS)
 
 

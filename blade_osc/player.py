@@ -23,6 +23,10 @@ from pathlib import Path
 
 from .scenarios import config_dir, load_scenario, read_ros_parameters
 
+# The player node's parameters and defaults: resend_period, s of sim time
+# between repeats of the value in force (0: never).
+PARAMETERS = {'resend_period': 0.1}
+
 # topic: (unit, the simulator's limit parameter for |value|)
 TOPICS = {'brake_torque': ('N*m', 'max_brake_torque'), 'omega_cmd': ('rad/s', 'max_omega')}
 

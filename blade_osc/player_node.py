@@ -36,11 +36,10 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from .node_runtime import run_node  # noqa: E402
-from .player import TOPICS, Profile, load_profile, scenario_profile  # noqa: E402
+from .player import PARAMETERS, TOPICS, Profile, load_profile, scenario_profile  # noqa: E402
 from .scenarios import scenario_names  # noqa: E402
 
 ACK_TIMEOUT = 5.0  # s (wall): how long to wait for the simulator to acknowledge the last command
-PARAMETERS = {'resend_period': 0.1}  # s of sim time between repeats of the value in force (0: never)
 
 
 class PlayerNode(Node):

@@ -562,7 +562,8 @@ class SafetyMonitor:
     def _position_status(self) -> Status:
         config, state = self.config, self.state
         length = config.rig.half_length
-        values = {'half_length': _number(length), 'warn_at': _number(config.warn_fraction * length),
+        values = {'half_length': _number(length),
+                  'warn_at': _number(config.warn_fraction * length),
                   'end_stop_hits': '' if self.end_stop_hits is None else str(self.end_stop_hits)}
         if state is None:
             return Status(STATUS_NAMES[0], STALE, 'no joint_states yet', values)

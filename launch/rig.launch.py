@@ -30,7 +30,8 @@ def node_actions(share: str, scenario: str = '', use_loopback: bool = True):
                                'fastdds-loopback.xml')
         environment = {'FASTRTPS_DEFAULT_PROFILES_FILE': profile,
                        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
-                       'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
+                       'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp',
+                       'BLADE_OSC_DDS': 'loopback'}  # over a shell's 'network'
     else:
         environment = {'BLADE_OSC_DDS': 'network'}
     return [dict(package=PACKAGE, executable=executable, name=name, parameters=parameters,

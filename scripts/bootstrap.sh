@@ -73,12 +73,16 @@ make_venv() {
     if grep -q ensurepip "$errors" && [[ $(id -u) -eq 0 || ${#as_root[@]} -gt 0 ]] \
             && command -v apt-get >/dev/null 2>&1; then
         log "$python -m venv failed for lack of ensurepip: apt-get install python3.11-venv"
-        rm -f "$errors"
         "${as_root[@]}" env DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null \
             || die 'apt-get update failed'
         "${as_root[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3.11-venv \
             >/dev/null || die "apt-get install python3.11-venv failed"
-        "$python" -m venv "$VENV" >/dev/null || { rm -rf "$VENV"; die "$python -m venv failed after installing python3.11-venv"; }
+        if ! "$python" -m venv "$VENV" >"$errors" 2>&1; then
+            cat "$errors" >&2
+            rm -rf "$VENV" "$errors"
+            die "$python -m venv failed after installing python3.11-venv"
+        fi
+        rm -f "$errors"
         return 0
     fi
     cat "$errors" >&2

@@ -52,7 +52,8 @@ def test_a_missing_python3_11_venv_is_installed_with_apt_get(tmp_path):
     venv = tmp_path / 'venv'
     env = dict(os.environ, PATH=f'{bin_dir}:{os.environ["PATH"]}', BLADE_OSC_VENV=str(venv))
     result = subprocess.run(
-        ['bash', '-c', f'source "{REPO}/scripts/bootstrap.sh" && make_venv "{bin_dir}/python3.11"'],
+        ['bash', '-c',
+         f'source "{REPO}/scripts/bootstrap.sh" && make_venv "{bin_dir}/python3.11"'],
         env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert 'lack of ensurepip: apt-get install python3.11-venv' in result.stderr

@@ -49,6 +49,8 @@ def test_launch_file_describes_sim_and_monitor(monkeypatch):
         profile = Path(action['additional_env']['FASTRTPS_DEFAULT_PROFILES_FILE'])
         assert profile.is_file() and '127.0.0.1' in profile.read_text()
         assert action['additional_env']['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'
+        # A shell's BLADE_OSC_DDS=network would make the nodes skip the profile.
+        assert action['additional_env']['BLADE_OSC_DDS'] == 'loopback'
     # Off, the nodes are told so: they would apply the loopback profile themselves.
     assert all(a['additional_env'] == {'BLADE_OSC_DDS': 'network'}
                for a in module.node_actions(share, use_loopback=False))

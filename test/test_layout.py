@@ -396,6 +396,8 @@ def test_loopback_profile_allows_only_127_0_0_1():
       'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'},
      True),
     ({'FASTRTPS_DEFAULT_PROFILES_FILE': 'PROFILE', 'ROS_LOCALHOST_ONLY': '1'}, True),
+    ({'FASTRTPS_DEFAULT_PROFILES_FILE': '', 'ROS_LOCALHOST_ONLY': '1'}, True),  # empty: none
+    ({'FASTRTPS_DEFAULT_PROFILES_FILE': 'PROFILE/../fastdds-loopback.xml'}, True),  # the same
     ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/home/me/my_profile.xml', 'ROS_LOCALHOST_ONLY': '1'},
      False),
     ({'BLADE_OSC_DDS': 'network', 'ROS_LOCALHOST_ONLY': '1'}, False),
@@ -404,11 +406,10 @@ def test_use_loopback_profile_overrides_what_would_leave_loopback(user, applied)
     """Every executable calls it before rclpy starts: whatever the user's shell
     holds, the nodes use the profile on Fast DDS, unless told otherwise."""
     from blade_osc.dds import OVERRIDING, PROFILE, use_loopback_profile
-    environ = {key: str(PROFILE) if value == 'PROFILE' else value for key, value in user.items()}
+    environ = {key: value.replace('PROFILE', str(PROFILE)) for key, value in user.items()}
     assert use_loopback_profile(environ) is applied
     if not applied:
-        assert environ == {key: str(PROFILE) if value == 'PROFILE' else value
-                           for key, value in user.items()}  # the user's choice, untouched
+        assert environ == user  # the user's choice, untouched
         return
     assert environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(PROFILE)
     assert environ['FASTDDS_DEFAULT_PROFILES_FILE'] == str(PROFILE)

@@ -23,8 +23,9 @@ def use_loopback_profile(environ=os.environ) -> bool:
     """Point Fast DDS at the loopback-only profile; True if it did."""
     if environ.get('BLADE_OSC_DDS', 'loopback') == 'network':
         return False
-    if environ.get('FASTRTPS_DEFAULT_PROFILES_FILE', str(PROFILE)) != str(PROFILE):
-        return False  # the user's own profile wins
+    own = environ.get('FASTRTPS_DEFAULT_PROFILES_FILE')
+    if own and os.path.realpath(own) != os.path.realpath(PROFILE):
+        return False  # the user's own profile wins (an empty value is none)
     environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(PROFILE)
     environ['FASTDDS_DEFAULT_PROFILES_FILE'] = str(PROFILE)  # the name newer Fast DDS reads
     # LOCALHOST would make rmw_fastrtps add its own UDP transport on 0.0.0.0
