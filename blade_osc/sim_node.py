@@ -15,8 +15,9 @@ Topics (relative names, so a namespace or remapping moves them together):
               /clock           rosgraph_msgs/Clock         when publish_clock
               /diagnostics     diagnostic_msgs/DiagnosticArray  diagnostics_rate Hz and on a level change
               ~/interlocked    std_msgs/Bool  transient local, depth 1: whether the sim is
-                               obeying an interlock now, on activation and on every change
-                               (a restarted monitor takes over a latch left by its predecessor)
+                               obeying an interlock now, from configure on, on every change and
+                               in every lifecycle state (a restarted monitor takes over a latch
+                               left by its predecessor)
               ~/end_stop_hits  std_msgs/UInt32  transient local, depth 1: impacts on the end
                                stops since the sim started, with the first sample after each
                                (in bounce mode no sample need show |x| >= L; the monitor trips)
