@@ -149,8 +149,7 @@ class MonitorSteps(Entities):
         self.active = True
         self._levels = self._safe = None  # publish both at once
         if self.core.take_over_rig_latch():  # reported while this monitor was inactive
-            self._brake()
-            self._log_latch()
+            self._latched()
         self._evaluate(publish=True)
         config = self.core.config
         self.get_logger().info(
@@ -198,8 +197,7 @@ class MonitorSteps(Entities):
         if self._ready:
             self.core.set_config(self._changed_config(changes))
             if self.active and self.core.take_over_rig_latch():  # interlock none -> brake
-                self._brake()
-                self._log_latch()
+                self._latched()
             self._evaluate(publish=True)
 
     # -- inputs -------------------------------------------------------------
@@ -227,22 +225,19 @@ class MonitorSteps(Entities):
 
     # While inactive the reports are kept but latch nothing, as nothing is assessed.
     def _on_rig_interlock(self, msg: Bool) -> None:
-        if self.core.on_rig_interlock(bool(msg.data), take_over=self.active):
+        latched = self.core.on_rig_interlock(bool(msg.data), take_over=self.active)
+        if latched:
             self._latched()
-        else:
-            self._evaluate()  # ~/safe may wait for this report
+        self._evaluate(publish=latched)  # ~/safe may have waited for this report
 
     def _on_end_stop_hits(self, msg: UInt32) -> None:
         if self.core.on_end_stop_hits(int(msg.data), trip=self.active):
             self._latched()
+            self._evaluate(publish=True)
 
     def _latched(self) -> None:
-        """The interlock just latched: brake, say why, and publish it all."""
+        """The interlock just latched: brake, and say why."""
         self._brake()
-        self._log_latch()
-        self._evaluate(publish=True)
-
-    def _log_latch(self) -> None:
         self.get_logger().error(f'interlock latched: {self.core.interlock.reason}; braking with '
                                 f'{self.core.config.max_brake_torque:g} N*m until ~/reset')
 
@@ -280,8 +275,7 @@ class MonitorSteps(Entities):
             return
         assessment = self.core.assess(time.monotonic())
         if assessment.tripped:
-            self._brake()
-            self._log_latch()
+            self._latched()
         if publish or assessment.levels != self._levels:
             array = DiagnosticArray(status=[
                 DiagnosticStatus(level=bytes([status.level]), name=status.name,
