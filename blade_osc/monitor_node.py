@@ -42,6 +42,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
@@ -127,7 +128,9 @@ class MonitorSteps(Entities):
         if topic:
             try:
                 self._rig_interlock_sub = own(self.create_subscription(
-                    Bool, topic, self._on_rig_interlock, latched))
+                    Bool, topic, self._on_rig_interlock, latched,
+                    event_callbacks=SubscriptionEventCallbacks(
+                        matched=self._on_rig_interlock_matched)))
             except InvalidTopicNameException as error:
                 raise ConfigError(f'rig_interlock_topic = {topic!r}: {error}') from None
         # Remappable like any topic; the sim's ~/end_stop_hits.
@@ -148,8 +151,7 @@ class MonitorSteps(Entities):
                               clock=steady)]
         self.active = True
         self._levels = self._safe = None  # publish both at once
-        if self.core.take_over_rig_latch():  # reported while this monitor was inactive
-            self._latched()
+        self._take_over_rig_latch()  # reported while this monitor was inactive
         self._evaluate(publish=True)
         config = self.core.config
         self.get_logger().info(
@@ -196,8 +198,8 @@ class MonitorSteps(Entities):
     def _apply_parameters(self, changes) -> None:
         if self._ready:
             self.core.set_config(self._changed_config(changes))
-            if self.active and self.core.take_over_rig_latch():  # interlock none -> brake
-                self._latched()
+            if self.active:  # interlock none -> brake
+                self._take_over_rig_latch()
             self._evaluate(publish=True)
 
     # -- inputs -------------------------------------------------------------
@@ -229,6 +231,22 @@ class MonitorSteps(Entities):
         if latched:
             self._latched()
         self._evaluate(publish=latched)  # ~/safe may have waited for this report
+
+    def _on_rig_interlock_matched(self, status) -> None:
+        if status.current_count == 0:  # the sim is gone, and its report with it
+            self.core.rig_interlocked = None
+
+    def _take_over_rig_latch(self) -> None:
+        """Take over a latch the sim reported while this monitor was inactive
+        or in interlock none (SafetyMonitor.take_over_rig_latch), if a sim
+        still publishes the report: the reader keeps a dead sim's last one,
+        which is no latch anybody holds any more (asked here too, as the
+        unmatched event may still be queued behind this call)."""
+        subscription = self._rig_interlock_sub
+        if subscription is not None and not subscription.get_publisher_count():
+            self.core.rig_interlocked = None
+        if self.core.take_over_rig_latch():
+            self._latched()
 
     def _on_end_stop_hits(self, msg: UInt32) -> None:
         if self.core.on_end_stop_hits(int(msg.data), trip=self.active):

@@ -618,6 +618,9 @@ class SafetyMonitor:
                   'interlock_latched': 'true' if interlock.latched else 'false',
                   'latch_reason': interlock.reason or '',
                   'trips': str(interlock.trips),
+                  # The sim's own report (~/interlocked): '' before any.
+                  'rig_interlocked': ('' if self.rig_interlocked is None
+                                      else 'true' if self.rig_interlocked else 'false'),
                   'brake_torque_on_trip': _number(config.max_brake_torque),
                   'forecast_horizon': _number(config.forecast_horizon),
                   'forecast_from_sim_time': _time(result.t_from if result else None),

@@ -418,6 +418,42 @@ def test_a_bounce_on_the_end_stop_trips_the_interlock(probe, tmp_path):
         sim.stop()
 
 
+def test_a_dead_sims_latch_report_is_not_taken_over(probe, tmp_path):
+    """A monitor in interlock none keeps the sim's ~/interlocked report and
+    takes the latch over when interlock turns brake, but only while a sim
+    still publishes it: the reader keeps the last report of a sim that is
+    gone (transient local), and that is no latch anybody holds. A stand-in
+    publisher plays the sim."""
+    monitor = start_monitor(tmp_path, '-p', 'interlock:=none')
+    processes = (monitor,)
+
+    def forecast(key):
+        return probe.last(FORECAST)[2].get(key)
+    try:
+        dead = probe.node.create_publisher(Bool, '/blade_sim/interlocked', SAFE_QOS)
+        dead.publish(Bool(data=True))
+        probe.wait_for(lambda: forecast('rig_interlocked') == 'true',
+                       "the monitor holding the stand-in's report", STARTUP_TIMEOUT, processes)
+        probe.node.destroy_publisher(dead)
+        probe.wait_for(lambda: forecast('rig_interlocked') == '',
+                       'the report forgotten with its publisher', TIMEOUT, processes)
+        changed = time.monotonic()
+        assert probe.set_parameter('interlock', 'brake', processes).successful
+        probe.wait_for(lambda: [d for at, d in probe.diags_since(changed)
+                                if d[FORECAST][2]['interlock'] == 'brake'],
+                       'diagnostics in interlock brake', TIMEOUT, processes)
+        assert forecast('interlock_latched') == 'false', probe.timeline()
+
+        # The control: a live sim's report is taken over (active, in brake).
+        live = probe.node.create_publisher(Bool, '/blade_sim/interlocked', SAFE_QOS)
+        live.publish(Bool(data=True))
+        probe.wait_for(lambda: forecast('interlock_latched') == 'true',
+                       "the live report's latch taken over", TIMEOUT, processes)
+        assert 'previous monitor' in forecast('latch_reason')
+    finally:
+        monitor.stop()
+
+
 def test_parameters_descriptors_and_initial_safe(probe, tmp_path):
     monitor = start_monitor(tmp_path)
     try:
