@@ -51,6 +51,7 @@ class PlayerNode(Node):
         self.done = False
         self.last_time = None  # sim time of the latest /clock sample, s
         self.sent_at = None  # sim time of the last publication, s
+        self.published = 0  # commands published, resends included (logged at the end)
         # Re-sending the value in force keeps a simulator with a command
         # timeout (a dead-man's switch) obeying; a repeat changes nothing else.
         self.resend_period = self.declare_parameter('resend_period',
@@ -85,15 +86,18 @@ class PlayerNode(Node):
             value = self.profile.values[index]
             self.publisher.publish(Float64(data=value))
             self.sent, self.sent_at = index, now
+            self.published += 1
             self.get_logger().info(f'{self.profile.topic} = {value:g} at t = {now:.3f} s')
         elif index >= 0 and 0.0 < self.resend_period <= now - self.sent_at:
             self.publisher.publish(Float64(data=self.profile.values[index]))
             self.sent_at = now
+            self.published += 1
         if self.sent == len(self.profile.times) - 1 and elapsed >= self.profile.end:
             self.done = True
             acked = self.publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))
             self.get_logger().info(
-                f'done: profile played from t = {self.start:.3f} to {now:.3f} s'
+                f'done: profile played from t = {self.start:.3f} to {now:.3f} s, '
+                f'{self.published} commands published'
                 + ('' if acked else ' (the last command was not acknowledged)'))
             rclpy.try_shutdown()  # ends run_node's spin: exit code 0
 

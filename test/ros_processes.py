@@ -170,6 +170,7 @@ class Probe:
         self.node = rclpy.create_node(name, context=self.context)
         self.lock = threading.Lock()
         self.received: dict[str, list] = {}
+        self.subscriptions: dict = {}  # topic -> the subscription watch() made
         self.pause_client = self.node.create_client(SetBool, '/blade_sim/pause')
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -195,7 +196,7 @@ class Probe:
         def keep(msg, topic=topic):
             with self.lock:
                 self.received[topic].append(msg)
-        self.node.create_subscription(msg_type, topic, keep, deep)
+        self.subscriptions[topic] = self.node.create_subscription(msg_type, topic, keep, deep)
 
     def messages(self, topic: str) -> list:
         if self.error is not None:

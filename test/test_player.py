@@ -6,7 +6,6 @@ import importlib.util
 import re
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -102,6 +101,7 @@ def play(tmp_path, player_args, real_time_factor: float, check_sockets=None,
     """A paused transient-I sim and a player; unpause once they are connected,
     wait for the player to finish. Returns (the player's exit code, its log,
     the sim's joint_states, the commands)."""
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
     topic = '/omega_cmd' if 'omega_cmd' in player_args else '/brake_torque'
@@ -110,29 +110,58 @@ def play(tmp_path, player_args, real_time_factor: float, check_sockets=None,
     try:
         probe.watch(JointState, '/joint_states')
         probe.watch(Float64, topic)
+        probe.watch(DiagnosticArray, '/diagnostics')
         processes.start(rp.sim(tmp_path, 'transient_i', '-p', 'duration:=0.0',
                                '-p', f'real_time_factor:={real_time_factor}'))
         player = processes.start(rp.NodeProcess('player_node', player_args,
                                                 tmp_path / 'player.log'))
         node = probe.node
+        # This probe's reader matched to the player's writer (its own count),
+        # so that it gets every command the player publishes.
         rp.wait_until(lambda: node.count_subscribers('/clock') >= 1
-                      and node.count_publishers(topic) >= 1
+                      and probe.subscriptions[topic].get_publisher_count() >= 1
                       and node.count_subscribers(topic) >= 2,
                       'the player and the sim to connect', rp.STARTUP_TIMEOUT,
                       alive=processes.assert_alive)
-        # The graph shows the endpoints as this process discovered them: give
-        # the sim's /clock writer time to match the player's reader before t = 0.
-        time.sleep(1.0)
+        # The graph shows the endpoints as this process discovered them: the
+        # sim's /clock writer must have matched the player's reader before
+        # t = 0 (the sim's diagnostics count its matched readers).
+        rp.wait_until(lambda: clock_readers(probe.messages('/diagnostics')) >= 1,
+                      "the sim's /clock writer matched to the player", rp.STARTUP_TIMEOUT,
+                      alive=processes.assert_alive)
         if check_sockets is not None:
             assert check_sockets([p.pid for p in processes.items]), 'no UDP socket bound'
         probe.unpause_sim()
         code = player.wait(timeout)
-        time.sleep(0.5)  # the last command on its way to the probe
+        # Each change of value the player logs was acknowledged by every reader
+        # before it exited: wait for this probe's executor to have taken them.
+        logged = re.findall(r'(?:brake_torque|omega_cmd) = (\S+) at t = ', player.output())
+        changes = [float(value) for value in logged]
+        if code == 0:
+            assert changes, player.output()
+            rp.wait_until(lambda: distinct(m.data for m in probe.messages(topic)) == changes,
+                          f'the changes of command the player logged: {changes}')
         return (code, player.output(), probe.messages('/joint_states'),
                 [msg.data for msg in probe.messages(topic)])
     finally:
         probe.close()
         processes.stop_all()
+
+
+def distinct(values) -> list:
+    """values without repeats in a row."""
+    values = list(values)
+    return [v for i, v in enumerate(values) if i == 0 or v != values[i - 1]]
+
+
+def clock_readers(diagnostics) -> int:
+    """The readers the sim's /clock writer has matched, by its latest diagnostics."""
+    for array in reversed(diagnostics):
+        for status in array.status:
+            if status.name == 'blade_sim: simulator':
+                values = {kv.key: kv.value for kv in status.values}
+                return int(values.get('subscribers_clock') or 0)
+    return 0
 
 
 def torque_switches(joints):
@@ -156,8 +185,9 @@ def test_player_plays_a_brake_profile_in_sim_time(tmp_path):
     # The sim's own brake (transient I: 0.3 N*m) until the first command arrives.
     assert [torque for _, torque in switches] == [0.3, 0.0, 1.0, -1.0, 0.0], switches
     # Each value once when due, then again every 0.1 s of sim time (resend_period).
-    distinct = [v for i, v in enumerate(commands) if i == 0 or v != commands[i - 1]]
-    assert distinct == [0.0, 1.0, -1.0, 0.0] and 25 <= len(commands) <= 35, commands
+    assert distinct(commands) == [0.0, 1.0, -1.0, 0.0], commands
+    published = int(re.search(r'(\d+) commands published', log).group(1))
+    assert 25 <= published <= 35 and len(commands) <= published, (published, commands)
     start = switches[1][0]
     for (t, _), planned in zip(switches[1:], (0.0, 1.0, 2.0, 3.0)):
         # Each command lands at its time in the profile, give or take the
