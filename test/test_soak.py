@@ -19,7 +19,9 @@ def test_short_soak(tmp_path):
     result = soak.soak(10.0, 10.0, tmp_path / 'bag')
     assert all(result['alive'].values()), result
     assert result['exit_codes'] == {'sim': 0, 'monitor': 0, 'record': 0}, result
-    assert result['bag']['complete'] and result['bag']['stamps_exact'], result['bag']
+    # A str, which pytest shows whole (a dict it cuts short): where samples
+    # are missing, at the start, at the end or in gaps, is in it.
+    assert result['bag']['complete'] and result['bag']['stamps_exact'], str(result['bag'])
     for name, rss in result['rss_mib'].items():
         assert rss['growth'] < 5.0, (name, rss)
     assert result['catch_up_throttled'] == 0, result
