@@ -47,7 +47,9 @@ def rss_mib(pid: int) -> float:
 
 
 def soak(seconds: float, real_time_factor: float, bag_dir: Path,
-         realtime_priority: int = 0) -> dict:
+         realtime_priority: int = 0, recorder_stop: float = 0.0) -> dict:
+    """With recorder_stop, the recorder is stopped (SIGSTOP) that many seconds
+    halfway through, as an OS that does not run it for that long."""
     use_loopback_profile()
     os.environ.setdefault('ROS_DOMAIN_ID', str(random.randint(1, 100)))
     import rclpy
@@ -89,7 +91,7 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
                  for name, command in commands.items()}
     floor = None
     result = {'seconds': seconds, 'real_time_factor': real_time_factor, 'duration': duration,
-              'realtime_priority': realtime_priority}
+              'realtime_priority': realtime_priority, 'recorder_stop': recorder_stop}
     try:
         # monitor + recorder subscribe to joint_states before t = 0
         if not start_when_connected(node, executor, {'/joint_states': 2},
@@ -105,8 +107,14 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
         # The sim pauses by itself at `duration`; on a loaded machine it may
         # run slower than real_time_factor, so wait for sim time, not wall time.
         deadline = started + seconds * 3.0 + 30.0
+        stopped = recorder_stop <= 0.0
         while sim_time[0] < duration - 1e-9 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
+            if not stopped and sim_time[0] >= duration / 2:
+                stopped = True
+                processes['record'].send_signal(signal.SIGSTOP)
+                time.sleep(recorder_stop)
+                processes['record'].send_signal(signal.SIGCONT)
         result['wall_seconds'] = time.monotonic() - started
         for _ in range(20):  # the recorder writes what arrived in its last second
             executor.spin_once(timeout_sec=0.1)
@@ -177,10 +185,13 @@ def main(argv=None) -> int:
     parser.add_argument('--bag', help='bag directory (default: a temporary one)')
     parser.add_argument('--realtime-priority', type=int, default=0,
                         help='the sim\'s SCHED_FIFO priority (sim parameter realtime_priority)')
+    parser.add_argument('--recorder-stop', type=float, default=0.0,
+                        help='stop the recorder (SIGSTOP) for this many seconds halfway, s')
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix='blade_soak_') as scratch:
         bag = Path(args.bag) if args.bag else Path(scratch) / 'bag'
-        print(json.dumps(soak(args.seconds, args.rtf, bag, args.realtime_priority), indent=1))
+        print(json.dumps(soak(args.seconds, args.rtf, bag, args.realtime_priority,
+                                    args.recorder_stop), indent=1))
     return 0
 
 

@@ -50,6 +50,7 @@ from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
 from .cdr_template import CdrTemplate
+from .dds import package_profile_in_use
 from .emulator import END_STOPS, Emulator, Faults, Limits
 from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometry
 from .node_runtime import (ConfigError, Entities, Managed, WakeupThread, declare_checked,
@@ -160,7 +161,11 @@ def fill_clock(msg: Clock, stamp: Time, values) -> None:
     msg.clock = stamp
 
 
-STREAM_DEPTH = 200  # joint_states, reaction_wrench, /clock: see _configure
+# joint_states, reaction_wrench, /clock keep this many samples for a reliable
+# reader that has not acknowledged them yet (README, QoS): 1 s at 1 kHz with
+# the package's profile, whose 100 ms heartbeats keep so deep a history from
+# blocking writes; 0.2 s with any other (Fast DDS's 3 s heartbeats).
+STREAM_DEPTH, STREAM_DEPTH_OTHER_PROFILE = 1000, 200
 
 
 def locked(method):
@@ -221,14 +226,13 @@ class SimRig(Entities):
         self._refusals_since_log = 0
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        # The state streams keep 0.2 s at 1 kHz for a reliable reader that has
-        # not acknowledged yet: with depth 10 a recorder whose process the OS
-        # stalled for over 10 ms lost samples (seen in the soak under load);
-        # a KEEP_LAST writer never blocks on a slow reader either way. Not
-        # more: with 1000, Fast DDS blocked a write for 1.5-2.4 ms about
-        # every 760 samples of a stream (an overrun every 0.76 s at 1 kHz);
-        # with 200 no overrun in 20 s.
-        stream = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        # A recorder whose process the OS stalls for longer than the history
+        # loses the oldest samples (depth 10: 10 ms, seen in the soak under
+        # load; 200 at RTF 10: a 0.5 s stop lost 156 of 500); a KEEP_LAST
+        # writer never blocks on a slow reader either way.
+        self.stream_depth = (STREAM_DEPTH if package_profile_in_use()
+                             else STREAM_DEPTH_OTHER_PROFILE)
+        stream = QoSProfile(depth=self.stream_depth, reliability=ReliabilityPolicy.RELIABLE)
         self.joint_pub = self._publisher(JointState, 'joint_states', stream)
         self.wrench_pub = self._publisher(WrenchStamped, 'reaction_wrench', stream)
         self.diagnostics_pub = self._publisher(DiagnosticArray, '/diagnostics', reliable)
@@ -685,6 +689,7 @@ class SimRig(Entities):
                   'lag_s': f'{max(0.0, self.pacer.lag(now, emulator.step_count)):.6f}',
                   'real_time_factor': f'{self.pacer.real_time_factor:g}',
                   'scheduling': self.scheduling,
+                  'stream_depth': str(self.stream_depth),
                   # Subscriptions each writer has matched in DDS (not just seen
                   # in the ROS graph): what a launcher waits for before t = 0.
                   'subscribers_joint_states': str(self.joint_pub.get_subscription_count()),

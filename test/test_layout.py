@@ -418,6 +418,22 @@ def test_use_loopback_profile_overrides_what_would_leave_loopback(user, applied)
     assert not set(OVERRIDING) & set(environ)
 
 
+def test_package_profile_in_use_is_the_package_profile_by_its_real_path():
+    from blade_osc.dds import PROFILE, package_profile_in_use, use_loopback_profile
+    assert package_profile_in_use({'FASTRTPS_DEFAULT_PROFILES_FILE': str(PROFILE)})
+    assert package_profile_in_use(
+        {'FASTRTPS_DEFAULT_PROFILES_FILE': f'{PROFILE.parent}/../dds/{PROFILE.name}'})
+    for other in ({}, {'FASTRTPS_DEFAULT_PROFILES_FILE': ''},
+                  {'FASTRTPS_DEFAULT_PROFILES_FILE': '/home/me/my_profile.xml'}):
+        assert not package_profile_in_use(other), other
+    environ = {}
+    use_loopback_profile(environ)
+    assert package_profile_in_use(environ)
+    network = {'BLADE_OSC_DDS': 'network'}
+    use_loopback_profile(network)
+    assert not package_profile_in_use(network)
+
+
 def test_session_environment_is_loopback():
     assert os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] == str(conftest.LOOPBACK_PROFILE)
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SYSTEM_DEFAULT'

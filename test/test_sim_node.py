@@ -997,6 +997,15 @@ def test_pause_stops_sim_time_step_advances_one_period_resume_continues(rig, pro
 # --------------------------------------------------------------------------
 # 7. Loopback.
 
+def test_the_state_streams_keep_a_second_with_the_package_profile(rig, probe):
+    """1000 samples (1 s at 1 kHz) for a reader the OS stalls, which the
+    package's profile (20 ms heartbeats) allows: the diagnostics say which
+    depth the sim chose (DDS does not tell a reader the writer's depth; what
+    it buys, test_soak's stopped recorder shows)."""
+    diag = rig.wait(lambda: probe.diags and probe.diags[-1], "the sim's diagnostics")
+    assert diag.values['stream_depth'] == '1000', diag.values
+
+
 def test_sim_and_test_process_bind_loopback_only(rig, assert_loopback_only):
     marks = rig.restart()
     rig.run_until(marks, 0.5)

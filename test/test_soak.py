@@ -1,8 +1,8 @@
 """The soak's short version: sim + monitor + record at real_time_factor 10
 for 10 s of wall time (100 s of sim time), as the long one (`python
-bench/soak.py`: 600 s, 100 sim-minutes) but shorter. Budgets: RSS growth
-< 5 MiB per process, every sample in the bag with exact stamps, no catch-up
-throttling. Overruns (a wake-up a whole 1 ms period late, caught up) are a
+bench/soak.py`: 600 s, 100 sim-minutes) but shorter, and with the recorder
+stopped for 0.5 s halfway. Budgets: RSS growth < 5 MiB per process, every
+sample in the bag with exact stamps, no catch-up throttling. Overruns (a wake-up a whole 1 ms period late, caught up) are a
 speed figure, not a check: the long soak judges them against the timer
 floor. Here they are only read (the sim's diagnostics reached the soak); a
 25 % bound failed at 28 % in a slow spell of CI on two cores, where every
@@ -16,7 +16,9 @@ import soak  # noqa: E402
 
 
 def test_short_soak(tmp_path):
-    result = soak.soak(10.0, 10.0, tmp_path / 'bag')
+    # Halfway, the recorder does not run for 0.5 s: the sim's streams keep
+    # 1 s of samples for it (with 200, a 0.5 s stop lost 156 of 500).
+    result = soak.soak(10.0, 10.0, tmp_path / 'bag', recorder_stop=0.5)
     assert all(result['alive'].values()), result
     assert result['exit_codes'] == {'sim': 0, 'monitor': 0, 'record': 0}, result
     # A str, which pytest shows whole (a dict it cuts short): where samples

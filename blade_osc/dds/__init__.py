@@ -36,3 +36,10 @@ def use_loopback_profile(environ=os.environ) -> bool:
     # The profile is Fast DDS's: another rmw would ignore it and use the network.
     environ['RMW_IMPLEMENTATION'] = 'rmw_fastrtps_cpp'
     return True
+
+
+def package_profile_in_use(environ=os.environ) -> bool:
+    """Whether Fast DDS reads this package's profile (use_loopback_profile
+    set it), with the writer timings the sim's stream depth relies on."""
+    own = environ.get('FASTRTPS_DEFAULT_PROFILES_FILE')
+    return bool(own) and os.path.realpath(own) == os.path.realpath(PROFILE)
