@@ -113,8 +113,10 @@ def soak(seconds: float, real_time_factor: float, bag_dir: Path,
             if not stopped and sim_time[0] >= duration / 2:
                 stopped = True
                 processes['record'].send_signal(signal.SIGSTOP)
-                time.sleep(recorder_stop)
-                processes['record'].send_signal(signal.SIGCONT)
+                try:
+                    time.sleep(recorder_stop)
+                finally:
+                    processes['record'].send_signal(signal.SIGCONT)
         result['wall_seconds'] = time.monotonic() - started
         for _ in range(20):  # the recorder writes what arrived in its last second
             executor.spin_once(timeout_sec=0.1)
@@ -190,8 +192,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix='blade_soak_') as scratch:
         bag = Path(args.bag) if args.bag else Path(scratch) / 'bag'
-        print(json.dumps(soak(args.seconds, args.rtf, bag, args.realtime_priority,
-                                    args.recorder_stop), indent=1))
+        result = soak(args.seconds, args.rtf, bag, args.realtime_priority, args.recorder_stop)
+        print(json.dumps(result, indent=1))
     return 0
 
 

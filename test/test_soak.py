@@ -2,11 +2,12 @@
 for 10 s of wall time (100 s of sim time), as the long one (`python
 bench/soak.py`: 600 s, 100 sim-minutes) but shorter, and with the recorder
 stopped for 0.5 s halfway. Budgets: RSS growth < 5 MiB per process, every
-sample in the bag with exact stamps, no catch-up throttling. Overruns (a wake-up a whole 1 ms period late, caught up) are a
-speed figure, not a check: the long soak judges them against the timer
-floor. Here they are only read (the sim's diagnostics reached the soak); a
-25 % bound failed at 28 % in a slow spell of CI on two cores, where every
-sample still reached the bag on time."""
+sample in the bag with exact stamps, no catch-up throttling. Overruns (a
+wake-up a whole 1 ms period late, caught up) are a speed figure, not a
+check: the long soak judges them against the timer floor. Here they are
+only read (the sim's diagnostics reached the soak); a 25 % bound failed at
+28 % in a slow spell of CI on two cores, where every sample still reached
+the bag on time."""
 import sys
 from pathlib import Path
 
