@@ -163,7 +163,7 @@ def fill_clock(msg: Clock, stamp: Time, values) -> None:
 
 # joint_states, reaction_wrench, /clock keep this many samples for a reliable
 # reader that has not acknowledged them yet (README, QoS): 1 s at 1 kHz with
-# the package's profile, whose 100 ms heartbeats keep so deep a history from
+# the package's profile, whose 20 ms heartbeats keep so deep a history from
 # blocking writes; 0.2 s with any other (Fast DDS's 3 s heartbeats).
 STREAM_DEPTH, STREAM_DEPTH_OTHER_PROFILE = 1000, 200
 
