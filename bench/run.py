@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import signal
@@ -166,6 +167,27 @@ def timer_floor(seconds: float, period: float, priority: int = 0, work: float = 
     return json.loads(output)
 
 
+def loaded_floor(seconds: float, period: float, samples: int, priority: int = 0,
+                 work: float = 0.0) -> dict:
+    """The sim's load without the sim (bench/loaded_floor.py): at `period`,
+    `samples` of each stream published per wake-up to a probe, busy in all
+    for `work` s of each period, under SCHED_FIFO `priority` (0: default)."""
+    floor = subprocess.Popen([sys.executable, str(HERE / 'loaded_floor.py'), str(seconds),
+                              str(period), str(samples), str(work), str(priority)],
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    # The probe outlasts the floor's wait for it, its 1 s calibration and its count.
+    probe = start([sys.executable, str(HERE / 'probe.py'), str(seconds + 3.0)])
+    try:
+        output, _ = floor.communicate(timeout=seconds + 60)
+        received = json.loads(probe.communicate(timeout=60)[0])['received_ns']
+    finally:
+        for process in (floor, probe):
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    return {**json.loads(output), 'probe_messages': len(received)}
+
+
 def bench_real_time(short: bool, repeats: int) -> dict:
     seconds = 5.0 if short else 60.0
     results = {}
@@ -206,13 +228,17 @@ def bench_max_rtf(short: bool, priority: int = 0, max_wakeup_rate: float = 1000.
     misses slots and overruns its work no more often than the floor does
     when busy for that median work time of each period (timer_floor.py
     --work-s; + 0.1 % each), i.e. no more than this machine stalls any loop
-    with the sim's duty cycle (the floor runs alone, without the probe).
+    with the sim's duty cycle (the floor runs alone, without the probe);
+    `as_loaded_floor`, the same against the loaded floor (loaded_floor.py):
+    the sim's publishes per wake-up, to the same probe, and busy for the
+    rest of its median work, i.e. the sim's load with no physics.
     With `priority`, the sim runs with realtime_priority and the floors under
     the same SCHED_FIFO priority; with `max_wakeup_rate`, the sim wakes at
     most that often, each wake-up publishing every sample due, and the floors
     run at the same period."""
     seconds = 3.0 if short else 10.0
-    best = {'keeps_pace': 0.0, 'sustained': 0.0, 'strict': 0.0, 'as_busy_floor': 0.0}
+    best = {'keeps_pace': 0.0, 'sustained': 0.0, 'strict': 0.0, 'as_busy_floor': 0.0,
+            'as_loaded_floor': 0.0}
     holding = dict.fromkeys(best, True)
     trials = []
     for factor in (5, 10, 20, 50, 100, 200):
@@ -228,9 +254,12 @@ def bench_max_rtf(short: bool, priority: int = 0, max_wakeup_rate: float = 1000.
         # diagnostics give the upper edge).
         work = max(0.0, run.get('wakeup_work_ms', {}).get('p50', 0.0) - 0.005) * 1e-3
         fits = 0.0 < work < period
-        busy_floor = (timer_floor(seconds, period, priority, work) if fits
-                      else {'missed_slots': None, 'work_overruns': None, 'wakeups': None,
-                            'work_ms': None})
+        none = {'missed_slots': None, 'work_overruns': None, 'wakeups': None, 'work_ms': None}
+        busy_floor = timer_floor(seconds, period, priority, work) if fits else none
+        # Samples of each stream per wake-up (sim_node._integrate_and_publish;
+        # where it alternates, as at 2.5, the more).
+        samples = max(1, math.ceil(period * 100 * factor - 1e-9))
+        loaded = loaded_floor(seconds, period, samples, priority, work) if fits else none
         # Over the span of the diagnostics the counts come from.
         wakeups = run.get('diagnostics_sim_s', seconds * factor) / factor / period
         overruns, throttled = run.get('overruns'), run.get('catch_up_throttled')
@@ -247,6 +276,10 @@ def bench_max_rtf(short: bool, priority: int = 0, max_wakeup_rate: float = 1000.
             and overruns / wakeups <= busy_floor['missed_slots'] / busy_floor['wakeups'] + 1e-3
             and work_overruns / wakeups
             <= busy_floor['work_overruns'] / busy_floor['wakeups'] + 1e-3)
+        passed['as_loaded_floor'] = (
+            passed['keeps_pace'] and fits
+            and overruns / wakeups <= loaded['missed_slots'] / loaded['wakeups'] + 1e-3
+            and work_overruns / wakeups <= loaded['work_overruns'] / loaded['wakeups'] + 1e-3)
         for name in best:
             holding[name] = holding[name] and passed[name]
             if holding[name]:
@@ -259,6 +292,11 @@ def bench_max_rtf(short: bool, priority: int = 0, max_wakeup_rate: float = 1000.
                        'busy_floor_work_overruns': busy_floor['work_overruns'],
                        'busy_floor_wakeups': busy_floor['wakeups'],
                        'busy_floor_work_ms': busy_floor['work_ms'],
+                       'loaded_floor_samples': samples,
+                       'loaded_floor_missed_slots': loaded['missed_slots'],
+                       'loaded_floor_work_overruns': loaded['work_overruns'],
+                       'loaded_floor_wakeups': loaded['wakeups'],
+                       'loaded_floor_work_ms': loaded['work_ms'],
                        'cpu_percent': run['cpu_percent'],
                        'sim_lag_s': run.get('sim_lag_s'), 'messages': run['messages'],
                        'scheduling': run.get('scheduling')})
@@ -268,7 +306,11 @@ def bench_max_rtf(short: bool, priority: int = 0, max_wakeup_rate: float = 1000.
               f'{work * 1e3:.3f} ms, the floor busy as long: '
               + (f'missed {busy_floor["missed_slots"]}, work overruns '
                  f'{busy_floor["work_overruns"]} of {busy_floor["wakeups"]} (its work p50 '
-                 f'{busy_floor["work_ms"]["p50"]:.3f} ms)' if fits else 'not run (work >= period)'),
+                 f'{busy_floor["work_ms"]["p50"]:.3f} ms)' if fits else 'not run (work >= period)')
+              + (f'; loaded ({samples} samples a wake-up, the probe): missed '
+                 f'{loaded["missed_slots"]}, work overruns {loaded["work_overruns"]} of '
+                 f'{loaded["wakeups"]} (work p50 {loaded["work_ms"]["p50"]:.3f} ms)'
+                 if fits else ''),
               flush=True)
         if not holding['keeps_pace']:
             break
@@ -425,12 +467,17 @@ def main(argv=None) -> int:
         rtf_row('sustained RTF (late and overrun no more than the floor busy as long)', rtf,
                 'as_busy_floor'),
         rtf_row(f'the same, realtime_priority {RT_PRIORITY}', rtf_fifo, 'as_busy_floor', fifo),
+        rtf_row('sustained RTF (no more than the floor with its load and probe)', rtf,
+                'as_loaded_floor'),
+        rtf_row(f'the same, realtime_priority {RT_PRIORITY}', rtf_fifo, 'as_loaded_floor', fifo),
         rtf_row('RTF that keeps pace (no catch-up throttling)', rtf, 'keeps_pace'),
         rtf_row(f'sustained RTF, max_wakeup_rate {SLOW_WAKEUPS:g}', rtf_slow, 'sustained'),
         rtf_row(f'sustained RTF, no overrun, max_wakeup_rate {SLOW_WAKEUPS:g}', rtf_slow,
                 'strict'),
         rtf_row(f'as the busy floor, max_wakeup_rate {SLOW_WAKEUPS:g}', rtf_slow,
                 'as_busy_floor'),
+        rtf_row(f'as the loaded floor, max_wakeup_rate {SLOW_WAKEUPS:g}', rtf_slow,
+                'as_loaded_floor'),
         {'name': 'batch: DOP853 time / simulate() time', 'measured': dop, 'target': '>= 20',
          'unit': 'ratio', 'met': dop >= 20 and batch['simulate']['error'] <= 1e-9
          and batch['DOP853']['equal_error']},

@@ -48,3 +48,18 @@ def test_real_time_loop_and_timer_floor_measurements_run():
     # It did work in each wake-up (how long it took is the bench's to report).
     assert busy['work_iterations'] > 0 and busy['work_ms']['p50'] > 0.0
     assert floor['work_iterations'] == 0 and floor['work_ms'] is None
+
+
+def test_loaded_floor_runs():
+    """The faster-than-real-time peer with the sim's load: its publishes reach
+    the probe and it counts by the sim's criteria (no timing is asserted)."""
+    import run
+    loaded = run.loaded_floor(0.5, 1e-3, 2, work=3e-4)
+    assert loaded['samples'] == 2 and loaded['work_s'] == 3e-4
+    assert 0 <= loaded['missed_slots'] <= loaded['wakeups'] <= 500
+    assert 0 <= loaded['work_overruns'] <= loaded['wakeups']
+    # It published (calibrated on its publish time) and computed for the rest.
+    assert loaded['publish_ms'] > 0.0 and loaded['work_iterations'] > 0
+    assert loaded['work_ms']['p50'] > 0.0
+    assert loaded['matched'] and loaded['probe_messages'] > 500  # ~2 per ms for 0.5 s and more
+

@@ -1,0 +1,120 @@
+"""The faster-than-real-time series' peer with the sim's load: a bare rclpy
+process whose wake-up thread (the sim's own WakeupThread, at the sim's
+period) publishes what the sim publishes per wake-up (SAMPLES joint_states,
+reaction_wrench and /clock CDR samples, the sim's QoS) to the same probe,
+then computes for the rest of the sim's median work time in place of the
+physics. It counts missed slots and work overruns by the sim's criteria:
+how often this machine stalls a loop with the sim's duty cycle, its
+publishes and a subscriber taking them, with no physics and no simulator.
+
+    python bench/loaded_floor.py SECONDS PERIOD_S SAMPLES WORK_S [REALTIME_PRIORITY]
+
+It waits for its joint_states to match a subscriber (up to 30 s), calibrates
+its publish time for 1 s, counts for SECONDS, and prints one JSON object (the
+fields of timer_floor.py's, plus publish_ms: what a wake-up's publishes alone
+took, p50, and matched: whether a subscriber had matched).
+"""
+import json
+import sys
+import threading
+import time
+
+from blade_osc.dds import use_loopback_profile
+
+use_loopback_profile()
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from blade_osc.cdr_template import CdrTemplate  # noqa: E402
+from blade_osc.dds import package_profile_in_use  # noqa: E402
+from blade_osc.node_runtime import WakeupThread, use_realtime_priority  # noqa: E402
+from blade_osc.sim_node import (STREAM_DEPTH, STREAM_DEPTH_OTHER_PROFILE,  # noqa: E402
+                                fill_clock, fill_joint_state, fill_reaction_wrench)
+from timer_floor import busy, iterations_for  # noqa: E402
+
+
+class LoadedFloor:
+    def __init__(self, node, period_s: float, samples: int):
+        depth = STREAM_DEPTH if package_profile_in_use() else STREAM_DEPTH_OTHER_PROFILE
+        stream = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        self.joints = node.create_publisher(JointState, 'joint_states', stream)
+        self.wrench = node.create_publisher(WrenchStamped, 'reaction_wrench', stream)
+        self.clock = node.create_publisher(Clock, '/clock', stream)
+        self.joint_cdr = CdrTemplate(JointState, fill_joint_state, 9)
+        self.wrench_cdr = CdrTemplate(WrenchStamped, fill_reaction_wrench, 2)
+        self.clock_cdr = CdrTemplate(Clock, fill_clock, 0)
+        self.period_ns = round(period_s * 1e9)
+        self.samples = samples
+        self.count = 0
+        self.iterations = 0
+        self.counting = False
+        self.publish_ns, self.work_ns, self.wakeups = [], [], []
+        self.missed = self.work_overruns = 0
+        self.thread = WakeupThread(period_s, self.wake, threading.Lock(), 'loaded floor')
+
+    def wake(self) -> None:
+        deadline = self.thread.next_call_ns
+        started = time.monotonic_ns()
+        for _ in range(self.samples):  # a sample's worth of values, as the sim packs them
+            self.count += 1
+            sec, nanosec = divmod(self.count * 1_000_000, 1_000_000_000)
+            self.clock.publish(self.clock_cdr.pack(sec, nanosec, ()))
+            self.joints.publish(self.joint_cdr.pack(sec, nanosec, (0.1,) * 9))
+            self.wrench.publish(self.wrench_cdr.pack(sec, nanosec, (0.1, 0.1)))
+        published = time.monotonic_ns()
+        busy(self.iterations)
+        ended = time.monotonic_ns()
+        if not self.counting:
+            self.publish_ns.append(published - started)
+            return
+        self.wakeups.append(started)
+        self.work_ns.append(ended - started)
+        self.work_overruns += ended - started > self.period_ns
+        # The sim's overrun: the next wake-up finds a whole period more due.
+        self.missed += ended - deadline >= self.period_ns
+
+
+def main():
+    seconds, period_s = float(sys.argv[1]), float(sys.argv[2])
+    samples, work_s = int(sys.argv[3]), float(sys.argv[4])
+    priority = int(sys.argv[5]) if len(sys.argv) > 5 else 0
+    if priority:  # as the sim's realtime_priority: the whole process
+        use_realtime_priority(priority)
+    rclpy.init()
+    node = rclpy.create_node('blade_bench_loaded_floor')
+    floor = LoadedFloor(node, period_s, samples)
+    give_up = time.monotonic() + 30
+    while floor.joints.get_subscription_count() == 0 and time.monotonic() < give_up:
+        time.sleep(0.05)
+    matched = floor.joints.get_subscription_count() > 0
+    floor.thread.start()
+    time.sleep(1.0)
+    publish_s = float(np.median(floor.publish_ns)) * 1e-9 if floor.publish_ns else 0.0
+    # Calibrated outside the wake-ups, as timer_floor.py's is.
+    iterations = iterations_for(max(0.0, work_s - publish_s))
+    with floor.thread._lock:
+        floor.iterations, floor.counting = iterations, True
+    time.sleep(seconds)
+    floor.thread.stop()
+    periods = np.diff(np.array(floor.wakeups)) * 1e-6
+    print(json.dumps({'period_s': period_s, 'samples': samples, 'matched': matched,
+                      'wakeups': len(floor.wakeups),
+                      'missed_slots': floor.missed, 'work_s': work_s,
+                      'work_iterations': iterations, 'work_overruns': floor.work_overruns,
+                      'publish_ms': publish_s * 1e3,
+                      'work_ms': {'p50': float(np.percentile(floor.work_ns, 50)) * 1e-6,
+                                  'p99': float(np.percentile(floor.work_ns, 99)) * 1e-6},
+                      'period_ms': {'p50': float(np.percentile(periods, 50)),
+                                    'p99': float(np.percentile(periods, 99)),
+                                    'max': float(periods.max())}}))
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
