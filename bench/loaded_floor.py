@@ -55,7 +55,8 @@ class LoadedFloor:
         self.counting = False
         self.publish_ns, self.work_ns, self.wakeups = [], [], []
         self.missed = self.work_overruns = 0
-        self.thread = WakeupThread(period_s, self.wake, threading.Lock(), 'loaded floor')
+        self.lock = threading.Lock()  # held by the thread around each wake()
+        self.thread = WakeupThread(period_s, self.wake, self.lock, 'loaded floor')
 
     def wake(self) -> None:
         deadline = self.thread.next_call_ns
@@ -97,7 +98,7 @@ def main():
     publish_s = float(np.median(floor.publish_ns)) * 1e-9 if floor.publish_ns else 0.0
     # Calibrated outside the wake-ups, as timer_floor.py's is.
     iterations = iterations_for(max(0.0, work_s - publish_s))
-    with floor.thread._lock:
+    with floor.lock:
         floor.iterations, floor.counting = iterations, True
     time.sleep(seconds)
     floor.thread.stop()
