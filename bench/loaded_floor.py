@@ -76,7 +76,7 @@ class LoadedFloor:
         self.wakeups.append(started)
         self.work_ns.append(ended - started)
         self.work_overruns += ended - started > self.period_ns
-        # The sim's overrun: the next wake-up finds a whole period more due.
+        # The sim's overrun: it ended a period or more past its deadline (Pacer.work_done).
         self.missed += ended - deadline >= self.period_ns
 
 
@@ -93,11 +93,13 @@ def main():
     while floor.joints.get_subscription_count() == 0 and time.monotonic() < give_up:
         time.sleep(0.05)
     matched = floor.joints.get_subscription_count() > 0
+    # busy()'s rate, timed before the thread runs (the thread would slow the
+    # timing loop down, and the work would come out short), as timer_floor.py's.
+    per_second = iterations_for(1.0)
     floor.thread.start()
     time.sleep(1.0)
     publish_s = float(np.median(floor.publish_ns)) * 1e-9 if floor.publish_ns else 0.0
-    # Calibrated outside the wake-ups, as timer_floor.py's is.
-    iterations = iterations_for(max(0.0, work_s - publish_s))
+    iterations = round(max(0.0, work_s - publish_s) * per_second)
     with floor.lock:
         floor.iterations, floor.counting = iterations, True
     time.sleep(seconds)
