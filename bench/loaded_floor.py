@@ -33,6 +33,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from blade_osc.cdr_template import CdrTemplate  # noqa: E402
 from blade_osc.dds import package_profile_in_use  # noqa: E402
 from blade_osc.node_runtime import WakeupThread, use_realtime_priority  # noqa: E402
+from blade_osc.pacing import Pacer  # noqa: E402
 from blade_osc.sim_node import (STREAM_DEPTH, STREAM_DEPTH_OTHER_PROFILE,  # noqa: E402
                                 fill_clock, fill_joint_state, fill_reaction_wrench)
 from timer_floor import busy, iterations_for  # noqa: E402
@@ -48,13 +49,14 @@ class LoadedFloor:
         self.joint_cdr = CdrTemplate(JointState, fill_joint_state, 9)
         self.wrench_cdr = CdrTemplate(WrenchStamped, fill_reaction_wrench, 2)
         self.clock_cdr = CdrTemplate(Clock, fill_clock, 0)
-        self.period_ns = round(period_s * 1e9)
+        # The sim's own counting of late wake-ups and work overruns (one
+        # "step" per wake-up, of the period: a work overrun is work > period).
+        self.pacer = Pacer(period_s, 1.0, period_s, 1)
         self.samples = samples
         self.count = 0
         self.iterations = 0
         self.counting = False
         self.publish_ns, self.work_ns, self.wakeups = [], [], []
-        self.missed = self.work_overruns = 0
         self.lock = threading.Lock()  # held by the thread around each wake()
         self.thread = WakeupThread(period_s, self.wake, self.lock, 'loaded floor')
 
@@ -75,9 +77,7 @@ class LoadedFloor:
             return
         self.wakeups.append(started)
         self.work_ns.append(ended - started)
-        self.work_overruns += ended - started > self.period_ns
-        # The sim's overrun: it ended a period or more past its deadline (Pacer.work_done).
-        self.missed += ended - deadline >= self.period_ns
+        self.pacer.work_done(started, ended, 1, deadline)
 
 
 def main():
@@ -107,8 +107,8 @@ def main():
     periods = np.diff(np.array(floor.wakeups)) * 1e-6
     print(json.dumps({'period_s': period_s, 'samples': samples, 'matched': matched,
                       'wakeups': len(floor.wakeups),
-                      'missed_slots': floor.missed, 'work_s': work_s,
-                      'work_iterations': iterations, 'work_overruns': floor.work_overruns,
+                      'missed_slots': floor.pacer.overruns, 'work_s': work_s,
+                      'work_iterations': iterations, 'work_overruns': floor.pacer.work_overruns,
                       'publish_ms': publish_s * 1e3,
                       'work_ms': {'p50': float(np.percentile(floor.work_ns, 50)) * 1e-6,
                                   'p99': float(np.percentile(floor.work_ns, 99)) * 1e-6},
