@@ -10,7 +10,8 @@ publishes and a subscriber taking them, with no physics and no simulator.
     python bench/loaded_floor.py SECONDS PERIOD_S SAMPLES WORK_S [REALTIME_PRIORITY]
 
 It waits for its joint_states to match a subscriber (up to 30 s), calibrates
-its publish time for 1 s, counts for SECONDS, and prints one JSON object (the
+its publish time for 1 s, counts the wake-ups of SECONDS / PERIOD_S deadlines
+(as timer_floor.py its slots), and prints one JSON object (the
 fields of timer_floor.py's, plus publish_ms: what a wake-up's publishes alone
 took, p50, and matched: whether a subscriber had matched).
 """
@@ -56,12 +57,24 @@ class LoadedFloor:
         self.count = 0
         self.iterations = 0
         self.counting = False
+        # It counts the wake-ups of `slots` deadlines from its first counted
+        # one, as timer_floor.py counts its slots (a window timed by a sleep
+        # would hold one wake-up more or less, as the phase falls).
+        self.period_ns, self.slots = round(period_s * 1e9), 0
+        self.first_deadline = None
+        self.done = threading.Event()
         self.publish_ns, self.work_ns, self.wakeups = [], [], []
         self.lock = threading.Lock()  # held by the thread around each wake()
         self.thread = WakeupThread(period_s, self.wake, self.lock, 'loaded floor')
 
     def wake(self) -> None:
         deadline = self.thread.next_call_ns
+        if self.counting:
+            if self.first_deadline is None:
+                self.first_deadline = deadline
+            if deadline >= self.first_deadline + self.slots * self.period_ns:
+                self.done.set()
+                return
         started = time.monotonic_ns()
         for _ in range(self.samples):  # a sample's worth of values, as the sim packs them
             self.count += 1
@@ -101,8 +114,10 @@ def main():
     publish_s = float(np.median(floor.publish_ns)) * 1e-9 if floor.publish_ns else 0.0
     iterations = round(max(0.0, work_s - publish_s) * per_second)
     with floor.lock:
-        floor.iterations, floor.counting = iterations, True
-    time.sleep(seconds)
+        floor.iterations, floor.slots = iterations, max(2, round(seconds / period_s))
+        floor.counting = True
+    # Past the window's end by a margin, should the wake-ups stop altogether.
+    floor.done.wait(seconds + 30.0)
     floor.thread.stop()
     periods = np.diff(np.array(floor.wakeups)) * 1e-6
     print(json.dumps({'period_s': period_s, 'samples': samples, 'matched': matched,
