@@ -514,20 +514,30 @@ class SimRig(Entities):
                 self._publish_diagnostics()
                 return
             due = min(due, left)
-        # Integrate up to each publication instant and publish it, so a late
-        # wake-up publishes every sample it missed, at its own sim time.
+        # Integrate up to each publication instant and take its sample, so a
+        # late wake-up publishes every sample it missed, at its own sim time.
+        # The samples go out together after the integration: each write wakes
+        # the subscribers' receive threads, which on two cores preempted the
+        # integration between writes (at RTF 50, five samples a wake-up: 6x
+        # fewer preemptions and 5-10x fewer work overruns; README, Performance).
+        samples = []
         while due > 0:
             chunk = min(due, self.steps_per_publish - emulator.step_count % self.steps_per_publish)
             if not emulator.advance(chunk):
+                self._send_samples(samples)
                 self._halt(emulator.failure)
                 return
             due -= chunk
             if emulator.command_timeouts != self._timeout_logged:
                 self._log_command_timeout()
             if emulator.step_count % self.steps_per_publish == 0:
-                self._publish_state()
-                if self.halt_reason:
+                sample = self._take_sample()
+                if isinstance(sample, str):
+                    self._send_samples(samples)
+                    self._halt(sample)
                     return
+                samples.append(sample)
+        self._send_samples(samples)
 
     def _publish_end_stop_hits(self) -> None:
         self._hits_published = self.emulator.end_stop_hits
@@ -543,6 +553,15 @@ class SimRig(Entities):
         self._publish_diagnostics()
 
     def _publish_state(self) -> None:
+        sample = self._take_sample()
+        if isinstance(sample, str):
+            self._halt(sample)
+        else:
+            self._send_samples((sample,))
+
+    def _take_sample(self):
+        """(step_count, end_stop_hits, values) of the state now, or the reason
+        to halt if a value is not finite (the sim never publishes NaN)."""
         emulator = self.emulator
         theta, x, xdot, z, zdot = emulator.state
         omega, _ = emulator.omega()
@@ -550,12 +569,21 @@ class SimRig(Entities):
         efforts = emulator.efforts()
         values = (theta, x, xdot, z, zdot, omega, r_y, r_z) + efforts
         if not all(map(math.isfinite, values)):
-            self._halt(f'non-finite state at t = {emulator.t:.6f} s: {values}')
-            return
-        if emulator.end_stop_hits != self._hits_published:
-            self._publish_end_stop_hits()
-        sec, nanosec = stamp_parts(emulator.step_count, self.integration_rate)
-        self._published_step = emulator.step_count
+            return f'non-finite state at t = {emulator.t:.6f} s: {values}'
+        return emulator.step_count, emulator.end_stop_hits, values
+
+    def _send_samples(self, samples) -> None:
+        for sample in samples:
+            self._send_sample(*sample)
+
+    def _send_sample(self, step_count: int, end_stop_hits: int, values: tuple) -> None:
+        theta, x, xdot, z, zdot, omega, r_y, r_z = values[:8]
+        efforts = values[8:]
+        if end_stop_hits != self._hits_published:
+            self._hits_published = end_stop_hits
+            self.end_stop_hits_pub.publish(UInt32(data=end_stop_hits))
+        sec, nanosec = stamp_parts(step_count, self.integration_rate)
+        self._published_step = step_count
         if self.clock_pub is not None:
             self.clock_pub.publish(self.clock_cdr.pack(sec, nanosec, ()))
         faults = self.faults

@@ -3,8 +3,11 @@ deadlines, never before one, skipping the ones that passed, under the lock,
 and none after stop(). Properties of the schedule, not timings: how late a
 wake-up is belongs to the benchmark."""
 import ctypes
+import math
 import threading
 import time
+
+import pytest
 
 from blade_osc.node_runtime import WakeupThread
 
@@ -138,5 +141,83 @@ def test_an_error_in_a_wakeup_halts_the_sim_and_destroy_node_ends_the_thread():
         assert thread.is_alive()  # idle while halted; ~/reset would run it again
         node.destroy_node()
         assert not thread.is_alive()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.parametrize('failure', ['diverged', 'non-finite'])
+def test_a_wakeup_that_fails_midway_publishes_the_samples_taken_before_it(failure):
+    """A wake-up takes its samples while it integrates and publishes them after
+    (sim_node._integrate_and_publish). If it fails midway, by a diverged step
+    or a non-finite sample, the samples it had taken still go out, in order,
+    and none after: the stream ends on the last good sample, the sim halts."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from blade_osc.sim_node import SimNode
+    context = Context()
+    rclpy.init(context=context, args=[])
+    try:
+        # RTF 5 at 1 kHz publishing and integration: five samples a wake-up.
+        node = SimNode(context=context, parameter_overrides=[
+            Parameter('real_time_factor', value=5.0), Parameter('publish_rate', value=1000),
+            Parameter('integration_rate', value=1000), Parameter('marker_rate', value=0.0)])
+        assert node.steps_per_publish == 1
+        published, injected = [], {}
+
+        class Recorder:  # joint_states' publisher, keeping what it is given
+            def __init__(self, publisher):
+                self.publisher = publisher
+
+            def publish(self, cdr):
+                published.append(deserialize_message(bytes(cdr), JointState))
+                self.publisher.publish(cdr)
+
+            def __getattr__(self, name):
+                return getattr(self.publisher, name)
+
+        emulator = node.emulator
+        advance, reactions = emulator.advance, emulator.reactions
+
+        def pending(taking: int) -> bool:
+            """A sample taken in this wake-up and not yet sent, besides any
+            being taken now (`taking` 1; advance() is called after a sample)."""
+            return emulator.step_count > 200 and emulator.step_count - taking > node._published_step
+
+        def failing_advance(steps):
+            if failure == 'diverged' and not injected and pending(0):
+                injected['at'] = emulator.step_count
+                emulator.failure = 'injected divergence'
+                return False
+            return advance(steps)
+
+        def failing_reactions():
+            if failure == 'non-finite' and not injected and pending(1):
+                injected['at'] = emulator.step_count
+                return math.nan, 0.0
+            return reactions()
+        with node.lock:
+            node.joint_pub = Recorder(node.joint_pub)
+            emulator.advance, emulator.reactions = failing_advance, failing_reactions
+        deadline = time.monotonic() + 20.0
+        while node.halt_reason is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert node.halt_reason is not None and injected, 'no failure with samples pending'
+        with node.lock:
+            stamps = [j.header.stamp.sec * 10**9 + j.header.stamp.nanosec for j in published]
+            values = [v for j in published for v in (*j.position, *j.velocity, *j.effort)]
+        assert len(stamps) > 1
+        assert stamps == [stamps[0] + k * 1_000_000 for k in range(len(stamps))], 'a sample lost'
+        # A divergence fails the step after the last good state, a non-finite
+        # sample is that state itself: neither is published.
+        last = injected['at'] if failure == 'diverged' else injected['at'] - 1
+        assert stamps[-1] == last * 1_000_000
+        assert all(map(math.isfinite, values))
+        expected = 'injected divergence' if failure == 'diverged' else 'non-finite state'
+        assert expected in node.halt_reason
+        node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
