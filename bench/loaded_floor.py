@@ -1,9 +1,9 @@
 """The faster-than-real-time series' peer with the sim's load: a bare rclpy
 process whose wake-up thread (the sim's own WakeupThread, at the sim's
-period) publishes what the sim publishes per wake-up (SAMPLES joint_states,
-reaction_wrench and /clock CDR samples, the sim's QoS) to the same probe,
-then computes for the rest of the sim's median work time in place of the
-physics. It counts missed slots and work overruns by the sim's criteria:
+period) computes for the sim's median work time less its publishes, in
+place of the physics, then publishes what the sim publishes per wake-up
+(SAMPLES joint_states, reaction_wrench and /clock CDR samples, the sim's
+QoS) to the same probe, in the sim's order. It counts missed slots and work overruns by the sim's criteria:
 how often this machine stalls a loop with the sim's duty cycle, its
 publishes and a subscriber taking them, with no physics and no simulator.
 
@@ -76,17 +76,19 @@ class LoadedFloor:
                 self.done.set()
                 return
         started = time.monotonic_ns()
+        # The physics' share of the work first, then the samples, as the sim
+        # integrates a wake-up's steps and then publishes their samples.
+        busy(self.iterations)
+        computed = time.monotonic_ns()
         for _ in range(self.samples):  # a sample's worth of values, as the sim packs them
             self.count += 1
             sec, nanosec = divmod(self.count * 1_000_000, 1_000_000_000)
             self.clock.publish(self.clock_cdr.pack(sec, nanosec, ()))
             self.joints.publish(self.joint_cdr.pack(sec, nanosec, (0.1,) * 9))
             self.wrench.publish(self.wrench_cdr.pack(sec, nanosec, (0.1, 0.1)))
-        published = time.monotonic_ns()
-        busy(self.iterations)
         ended = time.monotonic_ns()
         if not self.counting:
-            self.publish_ns.append(published - started)
+            self.publish_ns.append(ended - computed)
             return
         self.wakeups.append(started)
         self.work_ns.append(ended - started)

@@ -230,8 +230,9 @@ def bench_max_rtf(short: bool, priority: int = 0, max_wakeup_rate: float = 1000.
     --work-s; + 0.1 % each), i.e. no more than this machine stalls any loop
     with the sim's duty cycle (the floor runs alone, without the probe);
     `as_loaded_floor`, the same against the loaded floor (loaded_floor.py):
-    the sim's publishes per wake-up, to the same probe, and busy for the
-    rest of its median work, i.e. the sim's load with no physics.
+    busy for the sim's median work less its publishes, then the sim's
+    publishes per wake-up to the same probe, i.e. the sim's load with no
+    physics.
     With `priority`, the sim runs with realtime_priority and the floors under
     the same SCHED_FIFO priority; with `max_wakeup_rate`, the sim wakes at
     most that often, each wake-up publishing every sample due, and the floors
