@@ -3,9 +3,10 @@ process whose wake-up thread (the sim's own WakeupThread, at the sim's
 period) computes for the sim's median work time less its publishes, in
 place of the physics, then publishes what the sim publishes per wake-up
 (SAMPLES joint_states, reaction_wrench and /clock CDR samples, the sim's
-QoS) to the same probe, in the sim's order. It counts missed slots and work overruns by the sim's criteria:
-how often this machine stalls a loop with the sim's duty cycle, its
-publishes and a subscriber taking them, with no physics and no simulator.
+QoS) to the same probe, in the sim's order. It counts missed slots and work
+overruns by the sim's criteria: how often this machine stalls a loop with
+the sim's duty cycle, its publishes and a subscriber taking them, with no
+physics and no simulator.
 
     python bench/loaded_floor.py SECONDS PERIOD_S SAMPLES WORK_S [REALTIME_PRIORITY]
 

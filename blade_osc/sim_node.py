@@ -539,8 +539,9 @@ class SimRig(Entities):
                 samples.append(sample)
         self._send_samples(samples)
 
-    def _publish_end_stop_hits(self) -> None:
-        self._hits_published = self.emulator.end_stop_hits
+    def _publish_end_stop_hits(self, hits: int | None = None) -> None:
+        """Publish `hits` (a sample's count), or else the emulator's count now."""
+        self._hits_published = self.emulator.end_stop_hits if hits is None else hits
         self.end_stop_hits_pub.publish(UInt32(data=self._hits_published))
 
     def _log_command_timeout(self) -> None:
@@ -580,8 +581,7 @@ class SimRig(Entities):
         theta, x, xdot, z, zdot, omega, r_y, r_z = values[:8]
         efforts = values[8:]
         if end_stop_hits != self._hits_published:
-            self._hits_published = end_stop_hits
-            self.end_stop_hits_pub.publish(UInt32(data=end_stop_hits))
+            self._publish_end_stop_hits(end_stop_hits)
         sec, nanosec = stamp_parts(step_count, self.integration_rate)
         self._published_step = step_count
         if self.clock_pub is not None:
