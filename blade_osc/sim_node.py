@@ -518,8 +518,8 @@ class SimRig(Entities):
         # late wake-up publishes every sample it missed, at its own sim time.
         # The samples go out together after the integration: each write wakes
         # the subscribers' receive threads, which on two cores preempted the
-        # integration between writes (at RTF 50, five samples a wake-up: 6x
-        # fewer preemptions and 5-10x fewer work overruns; README, Performance).
+        # integration between writes (at RTF 50, five samples a wake-up: 4-7x
+        # fewer preemptions and ~10x fewer work overruns; README, Performance).
         samples = []
         while due > 0:
             chunk = min(due, self.steps_per_publish - emulator.step_count % self.steps_per_publish)
