@@ -281,8 +281,21 @@ class Emulator:
             return
         state = integrator.state
         if self.latched_at:
-            if self.limits.end_stop == 'bounce' and self._pulled_inward():
-                self.latched_at = 0.0  # resting on the stop, now pulled off it
+            if self.limits.end_stop == 'bounce' and self._pulled_inward(integrator.t, state):
+                # Resting on the stop, now pulled off it: the bead leaves at
+                # the instant inside the step where the pull turned inward,
+                # not at the step's end. Stepped freely from its start, it
+                # would be pushed outward until then, end the step just past
+                # L and count as an impact it never made.
+                release = self._release_time(t_before, before)
+                at_release = self._pinned(t_before, before, release)
+                free = (integrator.advance(release, at_release, integrator.t - release)
+                        if release < integrator.t else at_release)
+                if not all(map(math.isfinite, free)):
+                    self.failure = f'state diverged at t = {integrator.t:.6f} s'
+                    return
+                state[:] = free
+                self.latched_at = 0.0
             else:
                 state[1], state[2] = self.latched_at, 0.0
                 return
@@ -309,21 +322,48 @@ class Emulator:
         self.latched_at = side
         state[1], state[2] = side, 0.0
 
-    def _pulled_inward(self) -> bool:
-        """Whether the axial forces on a bead resting at the stop point inward
-        (and, with dry friction, exceed the static limit mu_s N)."""
+    def _pulled_inward(self, t: float, state) -> bool:
+        """Whether the axial forces on a bead resting at the stop at (t, state)
+        point inward (and, with dry friction, exceed the static limit mu_s N)."""
+        return self._pull_margin(t, state) < 0.0
+
+    def _pull_margin(self, t: float, state) -> float:
+        """Outward axial acceleration of the bead held at the stop, less what
+        static friction holds (mu_s N), m/s^2: < 0 pulls it off the stop."""
         integrator = self.integrator
         side = self.latched_at
+        at_stop = list(state)
+        at_stop[1], at_stop[2] = side, 0.0
         if integrator.richer is not None:
             richer, args = integrator.richer, (integrator.omega_law, integrator.shaft_torque)
-            at_stop = list(integrator.state)
-            at_stop[1], at_stop[2] = side, 0.0
-            accel, normal, _ = richer.free_accel(integrator.t, at_stop, *args)
-            return accel * side < 0.0 and abs(accel) > richer.mu_s * normal
+            accel, normal, _ = richer.free_accel(t, at_stop, *args)
+            return accel * side + richer.mu_s * normal
         c = integrator.coefficients
-        omega, _ = self.omega()
-        accel = c.axial_accel - (c.k2_rate - omega * omega) * side
-        return accel * side < 0.0
+        omega, _ = integrator.omega_law.at(t)
+        return (c.axial_accel - (c.k2_rate - omega * omega) * side) * side
+
+    def _pinned(self, t_before: float, before, t: float) -> list:
+        """The state at t of a bead held at the stop since (t_before, before)."""
+        state = list(self.integrator.advance(t_before, before, t - t_before)
+                     if t > t_before else before)
+        state[1], state[2] = self.latched_at, 0.0
+        return state
+
+    def _release_time(self, t_before: float, before) -> float:
+        """When in the step from t_before the pull on the resting bead turned
+        inward: it did not pull at t_before (the bead stayed), it does at the
+        step's end."""
+        t_after = t_before + self.dt
+
+        def margin(t):
+            return self._pull_margin(t, self._pinned(t_before, before, t))
+        if not margin(t_before) > 0.0:
+            return t_before
+        if not margin(t_after) < 0.0:
+            # The test at the step's end saw the free state (a coupled shaft's
+            # omega, the hub's z); held at the stop it barely does not pull yet.
+            return t_after
+        return brentq(margin, t_before, t_after, xtol=1e-12)
 
     def counters(self) -> dict:
         return {'commands_accepted': sum(self.accepted.values()),

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, HealthCheck, settings, strategies as st
 from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
 
 from blade_osc import load_scenario, RigParams
 from blade_osc.emulator import Emulator, Limits
@@ -339,6 +340,44 @@ def test_bounce_rest_is_released_when_pulled_inward():
     em.command_omega(0.0)  # stop the shaft: only the spring (k2 = 8 N/m) acts, inward
     em.advance(10_000)
     assert em.state[1] < 0.9
+
+
+@pytest.mark.parametrize('max_angular_accel', [0.37, 0.5, 1.0, 2.0])
+def test_bounce_rest_leaves_the_stop_when_the_pull_turns_inward(max_angular_accel):
+    """A bead resting on +L leaves it at the instant inside a step where the
+    pull turns inward, not at the step's end: no impact is counted on the way
+    out, and the motion after it is the one that starts at that instant
+    (DOP853 from the release time, found from the pull in closed form). Taken
+    at the step's end, the release counted a hit at 3 of these 4 rates and was
+    off by 1.5e-8 to 2.3e-7 m (RK4 at 1 ms is within 1e-12 here)."""
+    p = scenario('transient_iv')
+    em = Emulator(p, DT, Limits(end_stop='bounce', restitution=0.5,
+                                max_angular_accel=max_angular_accel))
+    em.advance(5000)
+    assert em.state[1] == 1.0
+    hits, t_command, (omega_command, _) = em.end_stop_hits, em.t, em.omega()
+    em.command_omega(0.0)  # the shaft slows at max_angular_accel: the spring wins at sqrt(k2/m)
+
+    def omega(t):
+        return max(omega_command - max_angular_accel * (t - t_command), 0.0)
+
+    def pull(t):  # outward axial acceleration at x = +L, xdot = 0
+        return p.axial_force / p.mass - (p.k2 / p.mass - omega(t) ** 2) * p.half_length
+    t_release = brentq(pull, t_command, t_command + omega_command / max_angular_accel,
+                       xtol=1e-15)
+    samples = np.array([(em.t, em.state[1]) for _ in range(6000) if em.advance(1)])
+    assert not em.failure and len(samples) == 6000
+    assert em.end_stop_hits == hits
+    t, x = samples.T
+    assert np.all(x[t <= t_release] == 1.0) and np.all(x[t > t_release] < 1.0)
+
+    def rhs(t, y):
+        return [y[1], (p.axial_force - p.damping * y[1] - (p.k2 - p.mass * omega(t) ** 2) * y[0])
+                / p.mass]
+    reference = solve_ivp(rhs, (t_release, t[-1]), [p.half_length, 0.0], method='DOP853',
+                          rtol=1e-13, atol=1e-15, dense_output=True)
+    after = t > t_release
+    assert np.max(np.abs(reference.sol(t[after])[0] - x[after])) < 1e-11
 
 
 # -- random command streams -----------------------------------------------------
