@@ -157,16 +157,23 @@ def exit_within_step(integrator: RigIntegrator, t_before: float, before, dt: flo
 
 def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
              omega_law: OmegaRamp | None = None) -> Trajectory:
-    """Integrate from t = 0 to t_end (or to the exit from the rod) at step dt."""
+    """Integrate from t = 0 to t_end (or to the exit from the rod) at step dt,
+    the last step shorter where dt does not divide t_end."""
     if not (math.isfinite(t_end) and t_end > 0.0):
         raise ValueError(f't_end = {t_end} s: must be a finite number > 0')
     if not (math.isfinite(dt) and 0.0 < dt <= t_end):
         raise ValueError(f'dt = {dt} s: must be a finite number in (0, t_end]')
     if omega_law is not None and omega_law.t_start != 0.0:
         raise ValueError(f'omega_law starts at t = {omega_law.t_start} s; simulate() starts at 0')
-    n_steps = int(math.ceil(t_end / dt - 1e-9))
+    # Whole steps of dt, then, where dt does not divide t_end, one shorter
+    # step onto t_end: the run ends at t_end, never past it (1e-9 of a step
+    # absorbs the rounding of t_end / dt).
+    n_steps = int(math.floor(t_end / dt + 1e-9))
+    last_step = t_end - n_steps * dt
+    if not last_step > 1e-9 * dt:
+        last_step = 0.0
     if params.extensions_on:
-        return simulate_stepping(params, n_steps, dt, omega_law)
+        return simulate_stepping(params, n_steps, dt, omega_law, last_step)
     law = omega_law if omega_law is not None else brake_law(params)
     t = dt * np.arange(n_steps + 1, dtype=float)
     omega_grid = law.omega_array(t)
@@ -190,10 +197,16 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
         z, zdot = chain_constant_affine(*affine_map_of(lambda p, q: rk4_hub(p, q, dt, c)),
                                         (params.z0, params.zdot0), n_steps)
     theta = np.concatenate(([0.0], np.cumsum(increments)))
+    if last_step:
+        last = RigIntegrator(params, dt, law).advance(
+            t[-1], (theta[-1], x[-1], xdot[-1], z[-1], zdot[-1]), last_step)
+        t, theta, x, xdot, z, zdot = (np.append(a, b) for a, b in
+                                      zip((t, theta, x, xdot, z, zdot), (t_end,) + last))
+        omega_grid = law.omega_array(t)
 
     outside = np.flatnonzero(~(np.abs(x) < params.half_length))  # NaN counts as outside
     t_exit = None
-    count = n_steps + 1
+    count = t.size
     if outside.size:
         k = int(outside[0])
         if not (np.isfinite(x[k]) and np.isfinite(xdot[k])):
@@ -202,7 +215,8 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
         before = (theta[k - 1], x[k - 1], xdot[k - 1], z[k - 1], zdot[k - 1])
         t_before = t[k - 1]
 
-        h_exit = exit_within_step(integrator, t_before, before, dt, params.half_length)
+        h_exit = exit_within_step(integrator, t_before, before, t[k] - t_before,
+                                  params.half_length)
         t_exit = t_before + h_exit
         theta[k], x[k], xdot[k], z[k], zdot[k] = integrator.advance(t_before, before, h_exit)
         t[k] = t_exit
@@ -218,9 +232,10 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
 
 
 def simulate_stepping(params: RigParams, n_steps: int, dt: float,
-                      omega_law: OmegaRamp | None = None) -> Trajectory:
+                      omega_law: OmegaRamp | None = None, last_step: float = 0.0) -> Trajectory:
     """n_steps steps of RigIntegrator one by one (the richer model's path of
-    simulate()), ending at the first |x| = half_length as simulate() does."""
+    simulate()), then one of last_step if it is > 0, ending at the first
+    |x| = half_length as simulate() does."""
     integrator = RigIntegrator(params, dt, omega_law)
     richer = integrator.richer  # not None: an extension is on
     length = params.half_length
@@ -234,14 +249,21 @@ def simulate_stepping(params: RigParams, n_steps: int, dt: float,
         reaction_rows.append(richer.reactions(*args))
     record(integrator.t, integrator.state)
     t_exit = None
-    for _ in range(n_steps):
+    for k in range(n_steps + (last_step > 0.0)):
         t_before, before = integrator.t, tuple(integrator.state)
-        if integrator.step():
-            raise FloatingPointError(integrator.message)
-        if abs(integrator.state[1]) < length:
-            record(integrator.t, integrator.state)
+        h = dt if k < n_steps else last_step
+        if h == dt:
+            if integrator.step():
+                raise FloatingPointError(integrator.message)
+            t_after, after = integrator.t, integrator.state
+        else:
+            t_after, after = t_before + h, integrator.advance(t_before, before, h)
+            if not all(map(math.isfinite, after)):
+                raise FloatingPointError(f'state diverged at t = {t_before:.6f} s')
+        if abs(after[1]) < length:
+            record(t_after, after)
             continue
-        h_exit = exit_within_step(integrator, t_before, before, dt, length)
+        h_exit = exit_within_step(integrator, t_before, before, h, length)
         t_exit = t_before + h_exit
         record(t_exit, integrator.advance(t_before, before, h_exit))
         break

@@ -667,3 +667,43 @@ def test_subnormal_bead_state_is_flushed_to_zero():
         integ.state[1], integ.state[2] = 1e-300, -1e-300
         path(integ)
         assert abs(integ.state[1]) >= 1e-301 and abs(integ.state[2]) >= 1e-301
+
+
+@pytest.mark.parametrize('incline', [0.0, 0.1])  # 0.1: the richer model, stepped one by one
+@pytest.mark.parametrize('dt', [3e-3, 7e-4])
+def test_simulate_ends_at_t_end_when_dt_does_not_divide_it(dt, incline):
+    """Whole steps of dt, then one shorter step onto t_end: the run ends at
+    t_end, not up to a step past it, and its last state is the reference's
+    at t_end (DOP853 on the inclined rod's equation written here)."""
+    p = params('transient_i', incline=incline)
+    trajectory = simulate(p, 10.0, dt)
+    assert trajectory.t_exit is None
+    assert trajectory.t[-1] == pytest.approx(10.0, abs=1e-12)
+    steps = np.diff(trajectory.t)
+    assert np.allclose(steps[:-1], dt, rtol=0, atol=1e-12) and 0 < steps[-1] < dt
+    m = p.mass
+
+    def rhs(t, y):
+        _, x, v, z, w = y
+        om = omega_ref(p, t)
+        zddot = -p.k1 / m * z - p.gravity
+        return [om, v, (p.axial_force - p.damping * v - (p.k2 - m * om * om) * x) / m
+                - (p.gravity + zddot) * math.sin(incline), w, zddot]
+    reference = solve_ivp(rhs, (0.0, 10.0), [0.0, p.x0, p.v0, p.z0, p.zdot0], method='DOP853',
+                          rtol=RTOL, atol=ATOL).y[:, -1]
+    last = np.array([getattr(trajectory, name)[-1] for name in ('theta', 'x', 'xdot', 'z', 'zdot')])
+    # RK4's error after 10 s, largest in zdot (the hub, k1 = 10 N/m, is the fastest
+    # mode): measured 6.5e-9 at 3 ms, 1.9e-11 at 0.7 ms.
+    assert np.max(np.abs(last - reference)) <= (1e-8 if dt == 3e-3 else 5e-11)
+
+
+def test_simulate_reports_no_exit_after_t_end():
+    """Transient IV leaves the rod at 1.125441 s; a run to 1.1252 s ends inside
+    the rod at 1.1252 s (before, its last whole step reached 1.126 s and
+    reported the exit)."""
+    p = params('transient_iv')
+    assert 1.1254 < simulate(p, 2.0, 1e-3).t_exit < 1.1255
+    trajectory = simulate(p, 1.1252, 1e-3)
+    assert trajectory.t_exit is None
+    assert trajectory.t[-1] == pytest.approx(1.1252, abs=1e-12)
+    assert np.all(np.abs(trajectory.x) < p.half_length)
