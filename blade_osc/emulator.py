@@ -194,6 +194,19 @@ class Emulator:
         self._commanded()
         return None
 
+    def command_problem(self, limits: Limits) -> str | None:
+        """Why new `limits` would leave the command in force out of range, or
+        None. A command refused when sent must not stay integrated because a
+        limit was lowered after it; the rig's own brake (command timeout,
+        interlock) is a safe action and is not checked."""
+        if self.mode == 'torque' and abs(self.command) > limits.max_brake_torque:
+            return (f'max_brake_torque = {limits.max_brake_torque}: the brake_torque in force, '
+                    f'{self.command} N*m, would be out of range; command one within it first')
+        if self.mode == 'omega' and abs(self.command) > limits.max_omega:
+            return (f'max_omega = {limits.max_omega}: the omega_cmd in force, {self.command} '
+                    'rad/s, would be out of range; command one within it first')
+        return None
+
     def _commanded(self) -> None:
         self.last_command_step = self.step_count
         self.timed_out = False

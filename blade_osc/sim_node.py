@@ -394,7 +394,8 @@ class SimRig(Entities):
             params = self.emulator.params.replace(**rig)
             limits = {c.name: c.value for c in changes if c.name in LIMIT_NAMES}
             limits = Limits(**{**vars(self.emulator.limits), **limits})
-            problem = starting_law_problem(params, limits.max_brake_torque, limits.max_omega)
+            problem = (starting_law_problem(params, limits.max_brake_torque, limits.max_omega)
+                       or self.emulator.command_problem(limits))
             if problem:
                 raise ValueError(problem)
             if (self.emulator.interlocked

@@ -112,6 +112,25 @@ def test_a_starting_law_beyond_the_command_limits_is_refused(params, limits, wor
         em.reset()
 
 
+def test_lower_limits_are_checked_against_the_command_in_force():
+    """A limit lowered below the command in force would leave a command that
+    is refused when sent integrated: command_problem names it; a command
+    within the new limit clears it; the rig's own brake is not checked."""
+    em = Emulator(RigParams(), DT)
+    assert em.command_problem(Limits(max_brake_torque=0.3)) is None  # the starting 0.3 N*m
+    assert em.command_omega(50.0) is None
+    lower = Limits(max_omega=10.0)
+    assert 'omega_cmd in force, 50.0 rad/s' in em.command_problem(lower)
+    assert em.command_problem(Limits(max_omega=50.0)) is None
+    assert em.command_omega(5.0) is None and em.command_problem(lower) is None
+    assert em.command_brake_torque(-8.0) is None
+    assert 'brake_torque in force, -8.0 N*m' in em.command_problem(Limits(max_brake_torque=1.0))
+    assert em.command_problem(Limits(max_omega=1.0)) is None  # a torque is not an omega_cmd
+    em.set_interlock(True)  # brakes with max_brake_torque, 10 N*m
+    assert (em.mode, em.command) == ('interlock', 10.0)
+    assert em.command_problem(Limits(max_brake_torque=1.0)) is None
+
+
 def test_numpy_float64_is_a_float():
     em = Emulator(RigParams(), DT)
     assert em.command_brake_torque(np.float64(1.0)) is None

@@ -812,6 +812,32 @@ def test_invalid_parameter_changes_are_refused_with_a_reason(rig):
     assert_matches_closed_form(transient_i(), sample(joints, 20))
 
 
+def test_a_limit_below_the_command_in_force_is_refused_with_a_reason(rig):
+    """Lowering max_omega or max_brake_torque below the command the rig is
+    carrying out would leave integrated a command that is refused when sent:
+    the change is refused, naming the command; within it, it is taken."""
+    marks = rig.restart()
+
+    def in_force(mode, value):
+        return rig.latest_diag(lambda d: d.values['mode'] == mode
+                               and float(d.values['command']) == value, marks['diag'],
+                               f'{mode} {value} in force')
+    rig.command_omega(50.0)
+    in_force('omega', 50.0)
+    result = rig.set_parameter('max_omega', 10.0)
+    assert not result.successful and 'omega_cmd in force, 50.0 rad/s' in result.reason, \
+        result.reason
+    rig.command_brake(-8.0)
+    in_force('torque', -8.0)
+    result = rig.set_parameter('max_brake_torque', 1.0)
+    assert not result.successful and 'brake_torque in force, -8.0 N*m' in result.reason, \
+        result.reason
+    assert rig.get_parameters('max_omega', 'max_brake_torque') == {'max_omega': 100.0,
+                                                                   'max_brake_torque': 10.0}
+    rig.set_parameters(max_omega=10.0)  # the command in force is a torque
+    rig.set_parameters(max_omega=100.0)
+
+
 def test_live_parameter_changes_apply_from_the_next_step(rig):
     """damping and k2 changed while paused on a sample: from that sample on,
     the motion is the closed form started there with the new coefficients."""
