@@ -315,8 +315,12 @@ def run_node(node_class, args=None, executor: str | None = None) -> int:
     # so no callback is cut off half-way and nothing publishes on a context
     # that is already shut down; rclpy's own handler would do both.
     stop = []
-    rclpy.init(args=sys.argv if args is None else args,
-               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=sys.argv if args is None else args,
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as error:  # rcl's RCLError: e.g. a -p rule it cannot parse
+        print(f'{node_class.__name__}: bad ROS arguments: {error}', file=sys.stderr)
+        return 2
     for signal_number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signal_number, lambda *_: stop.append(True))
     try:

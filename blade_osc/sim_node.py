@@ -635,6 +635,11 @@ class SimRig(Entities):
     def _on_pause(self, request, response):
         if not self.active:
             return self._refused_inactive(response)
+        refusal = None if request.data else self._resume_refusal()
+        if refusal:
+            # Answering 'running' would claim a run that is not happening.
+            response.success, response.message = False, refusal
+            return response
         if not request.data and self.paused:
             self._start_pacer()
             if self._published_step != self.emulator.step_count:
@@ -643,6 +648,16 @@ class SimRig(Entities):
         response.success = True
         response.message = 'paused' if self.paused else 'running'
         return response
+
+    def _resume_refusal(self) -> str | None:
+        """Why pause(false) cannot make the sim run, or None."""
+        if self.halt_reason:
+            return f'refused: halted ({self.halt_reason}); ~/reset first'
+        duration = self._value('duration')
+        if duration > 0.0 and self.emulator.step_count >= round(duration * self.integration_rate):
+            return (f'refused: at the duration ({duration:g} s); raise duration or ~/reset '
+                    'first')
+        return None
 
     @locked
     def _on_step(self, request, response):

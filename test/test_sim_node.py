@@ -1061,12 +1061,13 @@ def test_a_run_with_a_duration_reaches_it_after_every_resume(sims, probe):
         rig.wait(lambda: len(rig.since_reset(marks, 'clock')) >= len(expected), '/clock')
         assert [j.stamp for j in rig.since_reset(marks)] == expected
         assert [c[1] for c in rig.since_reset(marks, 'clock')] == expected
-    # Resumed at the duration, it pauses again at once: not a step further.
-    resumed = probe.mark()
-    rig.pause(False)
-    again = rig.latest_diag(lambda d: d.message == 'paused', resumed['diag'], 'paused')
-    assert again.values['sim_time'] == '0.500000'
+    # At the duration, a resume is refused, saying why: not a step further.
+    response = rig.call('pause', SetBool.Request(data=False))
+    assert not response.success and response.message.startswith(
+        'refused: at the duration (0.5 s)'), response.message
+    time.sleep(0.2)
     assert rig.since_reset(marks)[-1].stamp == expected[-1]
+    assert rig.latest_diag().values['sim_time'] == '0.500000'
     probe.assert_all_finite()
 
 
@@ -1250,6 +1251,9 @@ def test_bad_configurations_refuse_to_start_naming_the_problem(sims, tmp_path):
         'wrong_type': ('/**:\n  ros__parameters:\n    k2: stiff\n', [], ['k2', 'wrong type']),
         'starting_law': (None, ['-p', 'brake_torque:=-1000.0'],
                          ['brake_torque = -1000 N*m', 'max_brake_torque = 10']),
+        # rcl cannot parse an empty value: the topic's "" (none) needs quotes
+        'unparsable_rule': (None, ['-p', 'interlock_topic:='],
+                            ['bad ROS arguments', 'interlock_topic:=']),
     }
     processes = {name: _start_refused(tmp_path, name, text, extra)
                  for name, (text, extra, _) in cases.items()}

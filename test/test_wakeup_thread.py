@@ -139,6 +139,11 @@ def test_an_error_in_a_wakeup_halts_the_sim_and_destroy_node_ends_the_thread():
         assert node.halt_reason is not None and 'ZeroDivisionError' in node.halt_reason
         thread = node.wakeups._thread
         assert thread.is_alive()  # idle while halted; ~/reset would run it again
+        # ~/pause(false) does not claim to run it (~/step refuses alike).
+        from std_srvs.srv import SetBool
+        response = node._on_pause(SetBool.Request(data=False), SetBool.Response())
+        assert not response.success and response.message.startswith('refused: halted'), \
+            response.message
         node.destroy_node()
         assert not thread.is_alive()
     finally:
