@@ -126,12 +126,18 @@ def test_package_xml_installed(colcon_install):
     assert installed.read_bytes() == (REPO / 'package.xml').read_bytes()
 
 
-def test_scenarios_installed(colcon_install):
-    source = sorted(p.name for p in (REPO / 'config/scenarios').glob('*.yaml'))
-    installed = sorted(p.name for p in
-                       (colcon_install / 'share' / PACKAGE / 'config/scenarios').glob('*.yaml'))
-    assert source, 'no config/scenarios/*.yaml in the repository'
-    assert installed == source
+@pytest.mark.parametrize('folder, pattern', [
+    ('launch', '*.launch.py'), ('config', '*.yaml'), ('config/scenarios', '*.yaml'),
+    ('config/profiles', '*.csv'), ('urdf', '*.urdf')])
+def test_share_files_installed(colcon_install, folder, pattern):
+    """What ros2 launch, --params-file and the nodes' config lookup read from
+    share/blade_osc: every source file, byte for byte."""
+    source = sorted((REPO / folder).glob(pattern))
+    assert source, f'no {folder}/{pattern} in the repository'
+    installed = colcon_install / 'share' / PACKAGE / folder
+    assert sorted(p.name for p in installed.glob(pattern)) == [p.name for p in source]
+    for path in source:
+        assert (installed / path.name).read_bytes() == path.read_bytes(), path
 
 
 @pytest.mark.parametrize('name', ['sim', 'monitor', 'sweep'])
