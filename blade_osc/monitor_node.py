@@ -222,7 +222,7 @@ class MonitorSteps(Entities):
             self._brake()
 
     def _on_reaction(self, msg: WrenchStamped) -> None:
-        self.core.on_reaction(time.monotonic(), msg.wrench.force.y)
+        self.core.on_reaction(time.monotonic(), msg.wrench.force.y, sim_time_of(msg.header.stamp))
         self._evaluate()
 
     # While inactive the reports are kept but latch nothing, as nothing is assessed.

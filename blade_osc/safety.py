@@ -3,7 +3,8 @@
 From the state the rig publishes, `SafetyMonitor` rates four things:
   bead position   |x| against the end stops at +-L
   reaction R_y    |R_y| against ry_limit
-  data freshness  age of the last joint_states and reaction_wrench (steady clock)
+  data freshness  age of the last joint_states and reaction_wrench (steady clock),
+                  and samples missed between the received stamps
   forecast        the state integrated ahead under the last commanded omega law:
                   will |x| reach L or |R_y| exceed ry_limit within forecast_horizon?
 and keeps the interlock, which latches on an ERROR or a STALE and holds until
@@ -63,6 +64,10 @@ MONITOR_PARAMETERS = {
     # Capped so that one forecast stays below ~2000 steps (~20 ms).
     'forecast_horizon': (2.0, 's', 'how far ahead in sim time the forecast looks; 0 turns '
                          'it off', (0.0, 10.0)),
+    'publish_rate': (100, 'Hz', "the simulator's: its joint_states stamps are k/publish_rate "
+                     's of sim time, so a longer step between two received ones is samples '
+                     'this monitor never checked, counted with WARN (0: not checked)',
+                     (0, 1_000_000)),
 }
 OWN_PARAMETERS = {**LIMIT_PARAMETERS, **MONITOR_PARAMETERS}
 
@@ -101,6 +106,7 @@ class MonitorConfig:
     stale_timeout: float = 0.5
     interlock: str = 'brake'
     forecast_horizon: float = 2.0
+    publish_rate: float = 100.0
 
     def __post_init__(self):
         for name in OWN_PARAMETERS:
@@ -335,6 +341,15 @@ class SafetyMonitor:
         # move whenever omega != 0, so repeats then are no new data, and the
         # stream is treated as silent since its last changing sample.
         self.frozen_samples = 0
+        # joint_states the sim published and this monitor never got (from the
+        # stamps' steps; a reader that falls behind loses the oldest): the
+        # limits were not checked there. WARN for stale_timeout after a gap.
+        self.missed_samples = 0
+        self.last_gap: tuple[float, int] | None = None  # (steady time, samples skipped)
+        # Samples whose stamp repeats the previous one: no new data, so they
+        # do not count as fresh (a stream re-sent or stuck on one stamp).
+        self.repeated_samples = 0
+        self.reaction_t: float | None = None  # stamp of the last reaction_wrench
         self.command = None  # (topic, value) last seen; None: the parameters' brake_torque
         self.last_forecast: Forecast | None = None
         self._forecast_due = False
@@ -387,20 +402,38 @@ class SafetyMonitor:
             self.couple_shaft = self.config.rig.couple_shaft
             self.command_at = 0.0
             self.last_forecast = None
-        frozen = (previous is not None and state.t > previous.t and state.omega != 0.0
-                  and state[1:] == previous[1:])
+        advanced = previous is not None and state.t > previous.t
+        frozen = advanced and state.omega != 0.0 and state[1:] == previous[1:]
         self.frozen_samples = self.frozen_samples + 1 if frozen else 0
+        repeated = previous is not None and state.t == previous.t
+        self.repeated_samples += repeated
+        rate = self.config.publish_rate
+        if advanced and rate > 0.0 and math.isfinite(state.t):
+            # Whole periods between the stamps, less the one expected (1e-6
+            # of a period absorbs the stamps' nanosecond rounding; a sample
+            # off the grid, at a duration, is no gap).
+            skipped = math.floor((state.t - previous.t) * rate + 1e-6) - 1
+            if skipped > 0:
+                self.missed_samples += skipped
+                self.last_gap = (now, skipped)
         self.state = state
         if self.command_at is None:
             self.command_at = state.t
-        if not frozen:
+        if not (frozen or repeated):
             self._received('joint_states', now)
             self._forecast_due = True
         return restarted
 
-    def on_reaction(self, now: float, r_y: float) -> None:
+    def on_reaction(self, now: float, r_y: float, t: float | None = None) -> None:
+        """Take a reaction_wrench sample (t: its stamp, s of sim time). One
+        that repeats the previous stamp is checked but is no new data."""
+        repeated = t is not None and t == self.reaction_t
         self.r_y = r_y
-        self._received('reaction_wrench', now)
+        if t is not None:
+            self.reaction_t = t
+        self.repeated_samples += repeated
+        if not repeated:
+            self._received('reaction_wrench', now)
 
     def _received(self, stream: str, now: float) -> None:
         self.received[stream] = now
@@ -603,7 +636,15 @@ class SafetyMonitor:
                 for stream, silence in silences.items() if silence > timeout)
         else:
             message = 'fresh'
+            if self.last_gap is not None and now - self.last_gap[0] <= timeout:
+                level = WARN
+                message = (f'fresh, but samples missed: {self.last_gap[1]} joint_states '
+                           f'skipped {now - self.last_gap[0]:.2f} s ago ({self.missed_samples} '
+                           'in all): the limits were not checked there (publish_rate '
+                           f'{self.config.publish_rate:g} Hz: is it the sim\'s?)')
         values['frozen_samples'] = str(self.frozen_samples)
+        values['missed_samples'] = str(self.missed_samples)
+        values['repeated_samples'] = str(self.repeated_samples)
         return Status(STATUS_NAMES[2], level, message, values)
 
     def _stream_label(self, stream: str) -> str:

@@ -40,7 +40,7 @@
     command_timeout: 0.0  # s of sim time: the sim brakes with max_brake_torque after it; 0: off
     # Simulator (blade_sim)
     integration_rate: 1000
-    publish_rate: 100
+    publish_rate: 100  # Hz of sim time; the monitor reads it too, to count missed samples
     real_time_factor: 1.0
     publish_clock: true
     start_paused: false

@@ -418,6 +418,43 @@ def test_a_bounce_on_the_end_stop_trips_the_interlock(probe, tmp_path):
         sim.stop()
 
 
+def test_samples_the_monitor_never_got_are_counted_and_warn(probe, tmp_path):
+    """The sim drops a seeded quarter of its samples (fault_drop_fraction): the
+    monitor counts exactly the stamps missing between those it received, the
+    ones the probe sees missing too, and its freshness status says so (WARN)."""
+    drop = ('-p', 'fault_drop_fraction:=0.25', '-p', 'fault_seed:=5')
+    monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML)
+    sim = Process(tmp_path, 'sim', 'blade_osc.sim_node', '--params-file', RIG_YAML, *drop,
+                  '-p', 'start_paused:=true')
+    both = (monitor, sim)
+    try:
+        probe.wait_for(lambda: probe.node.count_subscribers('/joint_states') >= 2
+                       and probe.sim_values.get('subscribers_joint_states') == '2',
+                       'the monitor and the probe on joint_states', STARTUP_TIMEOUT, both)
+        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both,
+                          idempotent=True).success
+        probe.wait_for(lambda: probe.joints and probe.joints[-1][1] >= 1.0, '1 s of sim time',
+                       TIMEOUT, both)
+        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=True), both,
+                          idempotent=True).success
+        time.sleep(0.3)  # the samples in flight
+        periods = [round(t * 100) for _, t, *_ in probe.joints]  # publish_rate 100 Hz
+        assert periods == sorted(set(periods)), 'the probe missed or reordered samples'
+        missing = periods[-1] - periods[0] + 1 - len(periods)
+        assert 10 <= missing <= 50, missing  # a quarter of ~100, seeded
+        counted = probe.wait_for(lambda: probe.last(FRESHNESS)[2].get('missed_samples')
+                                 == str(missing), f'the monitor to count {missing} missed',
+                                 TIMEOUT, both)
+        assert counted
+        warned = [statuses[FRESHNESS] for _, statuses in probe.monitor_diags
+                  if statuses[FRESHNESS][0] == WARN]
+        assert warned and all('samples missed' in message for _, message, _ in warned), \
+            probe.timeline()
+    finally:
+        monitor.stop()
+        sim.stop()
+
+
 def test_a_dead_sims_latch_report_is_not_taken_over(probe, tmp_path):
     """A monitor in interlock none keeps the sim's ~/interlocked report and
     takes the latch over when interlock turns brake, but only while a sim

@@ -324,8 +324,10 @@ def test_silence_is_stale_and_latches():
     assert float(values['age_joint_states']) == pytest.approx(0.51)
     released, message = monitor.reset_interlock(10.6)
     assert not released and 'STALE' in message
-    fed(monitor, 10.7)
-    assert monitor.reset_interlock(10.7)[0]
+    fed(monitor, 10.7)  # the same stamp again: no new data
+    assert not monitor.reset_interlock(10.7)[0]
+    monitor.on_joint_state(10.8, RigState(0.01, 0.03, 0.1, 0.0, 0.0, 0.0, 3.0))  # the next one
+    assert monitor.reset_interlock(10.8)[0]
 
 
 def test_a_stream_that_never_arrives_counts_from_the_first_data():
@@ -600,3 +602,56 @@ def test_a_stopped_shaft_repeating_its_state_is_not_frozen():
         monitor.on_joint_state(0.01 * k, RigState(0.01 * k, 1.0, 0.2, 0.0, 0.0, 0.0, 0.0))
         monitor.on_reaction(0.01 * k, 0.0)
     assert monitor.frozen_samples == 0 and monitor.assess(0.99).levels[2] == OK
+
+
+def test_missed_samples_are_counted_and_warn_for_stale_timeout():
+    """joint_states stamps are k/publish_rate: a longer step between two
+    received ones is samples this monitor never checked. They are counted and
+    the freshness status is WARN for stale_timeout after the gap (safe: a
+    lossy link is reported, the interlock trips on silence)."""
+    monitor = SafetyMonitor(MonitorConfig(stale_timeout=0.5, forecast_horizon=0.0))  # 100 Hz
+
+    def sample(now, t, theta):
+        monitor.on_joint_state(now, RigState(t, theta, 0.1, 0.0, 0.0, 0.0, 3.0))
+        monitor.on_reaction(now, 1.0, t)
+    for k in range(3):
+        sample(0.01 * k, 0.01 * k, 0.03 * k)
+    assert monitor.assess(0.02).levels[2] == OK and monitor.missed_samples == 0
+    sample(0.05, 0.05, 0.15)  # 0.03 and 0.04 never arrived
+    assessment = monitor.assess(0.05)
+    freshness = assessment.statuses[2]
+    assert freshness.level == WARN and assessment.safe and not assessment.tripped
+    assert freshness.message.startswith('fresh, but samples missed: 2 joint_states'), \
+        freshness.message
+    assert freshness.values['missed_samples'] == '2'
+    sample(0.055, 0.055, 0.165)  # off the grid (a duration that ends there): no gap
+    sample(0.06, 0.06, 0.18)
+    assert monitor.missed_samples == 2
+    assert monitor.assess(0.55).levels[2] == WARN
+    sample(0.56, 0.07, 0.21)
+    assert monitor.assess(0.56).levels[2] == OK  # stale_timeout after the gap
+    sample(0.57, 0.0, 0.0)  # a reset of the rig: back to t = 0, no gap
+    sample(0.58, 0.01, 0.03)
+    assert monitor.missed_samples == 2
+    unchecked = SafetyMonitor(MonitorConfig(publish_rate=0))
+    for now, t in ((0.0, 0.0), (0.01, 0.5)):
+        unchecked.on_joint_state(now, RigState(t, t, 0.1, 0.0, 0.0, 0.0, 3.0))
+    assert unchecked.missed_samples == 0
+
+
+@pytest.mark.parametrize('stream', ['joint_states', 'reaction_wrench'])
+def test_a_stream_stuck_on_one_stamp_goes_stale(stream):
+    """Samples that repeat the previous stamp are no new data: the stream is
+    silent since its last new stamp, goes STALE and trips the interlock,
+    while the other stream stays fresh."""
+    monitor = SafetyMonitor(MonitorConfig(stale_timeout=0.5))
+    for k in range(100):
+        now = 0.01 * k
+        stuck = 0.0 if stream == 'joint_states' else now
+        monitor.on_joint_state(now, RigState(stuck, 0.03 * k * (stuck > 0), 0.1, 0.0, 0.0, 0.0,
+                                             3.0))
+        monitor.on_reaction(now, 1.0, now if stream == 'joint_states' else 0.0)
+    assessment = monitor.assess(0.99)
+    assert assessment.tripped and assessment.levels[2] == STALE, assessment.statuses[2]
+    assert f'no {stream} for more than 0.5 s' in monitor.interlock.reason
+    assert assessment.statuses[2].values['repeated_samples'] == '99'
