@@ -252,7 +252,7 @@ def simulate_stepping(params: RigParams, n_steps: int, dt: float,
     for k in range(n_steps + (last_step > 0.0)):
         t_before, before = integrator.t, tuple(integrator.state)
         h = dt if k < n_steps else last_step
-        if h == dt:
+        if k < n_steps:
             if integrator.step():
                 raise FloatingPointError(integrator.message)
             t_after, after = integrator.t, integrator.state
