@@ -39,6 +39,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
@@ -246,13 +247,20 @@ class SimRig(Entities):
                                            reliable))
         self._own(self.create_subscription(Float64, 'omega_cmd', self._on_omega_cmd, reliable))
         self.interlock_sub = None
+        # Whether a monitor's ~/interlock writer is matched now, and whether
+        # one was and is gone (it exited, or its DDS lease ran out after a
+        # crash): the rig then has no interlock, which the level says (WARN).
+        self._monitor_matched = False
+        self._monitor_lost = False
         if get('interlock_topic'):
             # Transient local: a sim started after the monitor latched gets the latch.
             try:
                 self.interlock_sub = self._own(self.create_subscription(
                     Bool, get('interlock_topic'), self._on_interlock,
                     QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL)))
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL),
+                    event_callbacks=SubscriptionEventCallbacks(
+                        matched=self._on_interlock_matched)))
             except InvalidTopicNameException as error:
                 raise ConfigError(f'interlock_topic = {get("interlock_topic")!r}: {error}') \
                     from None
@@ -469,6 +477,20 @@ class SimRig(Entities):
         self.interlocked_pub.publish(Bool(data=self.emulator.interlocked))
         self._publish_diagnostics()
 
+    def _on_interlock_matched(self, status) -> None:
+        matched = status.current_count > 0
+        lost = self._monitor_matched and not matched
+        self._monitor_matched = matched
+        if matched:
+            self._monitor_lost = False
+        elif lost:
+            self._monitor_lost = True
+            self.get_logger().error(
+                f'the monitor is gone (no writer on {self.interlock_sub.topic_name}): '
+                'nothing interlocks the rig until one is back')
+        if lost or matched:
+            self._publish_diagnostics()
+
     def _log_refusal(self, reason: str | None) -> None:
         if reason is None:
             return
@@ -683,7 +705,7 @@ class SimRig(Entities):
         if self.halt_reason or self._wakeup_error():
             return DiagnosticStatus.ERROR
         if (self.emulator.latched_at or self.emulator.timed_out or self.emulator.interlocked
-                or self.faults.active() != 'none'):
+                or self._monitor_lost or self.faults.active() != 'none'):
             return DiagnosticStatus.WARN
         return DiagnosticStatus.OK
 
@@ -709,6 +731,9 @@ class SimRig(Entities):
                               f'command came for {emulator.command_timeout:g} s')
         else:
             status.message = 'paused' if self.paused else 'running'
+        if self._monitor_lost:
+            status.message += (' (monitor gone: no writer on interlock_topic, nothing interlocks '
+                               'the rig)')
         if self.faults.active() != 'none':
             status.message += f' (fault injection: {self.faults.active()})'
         now = time.monotonic_ns()

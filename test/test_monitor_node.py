@@ -127,6 +127,7 @@ class Probe:
         self.executor.add_node(self.node)
         self.monitor_diags = []  # (recv, {status name: (level, message, values)})
         self.sim_values = {}  # the sim's last diagnostics values
+        self.sim_status = (None, '')  # and its level and message
         self.safe = []  # (recv, bool)
         self.joints = []  # (recv, sim time, omega, x, shaft torque J_z*omega_dot)
         self.clients = {}  # service name -> client
@@ -152,6 +153,7 @@ class Probe:
             values = {kv.key: kv.value for kv in status.values}
             if status.name == 'blade_sim: simulator':
                 self.sim_values = values
+                self.sim_status = (level_of(status.level), status.message)
             elif status.name.startswith('blade_monitor'):
                 assert status.hardware_id == 'blade_rig', status
                 statuses[status.name] = (level_of(status.level), status.message, values)
@@ -450,6 +452,15 @@ def test_samples_the_monitor_never_got_are_counted_and_warn(probe, tmp_path):
                   if statuses[FRESHNESS][0] == WARN]
         assert warned and all('samples missed' in message for _, message, _ in warned), \
             probe.timeline()
+        # The monitor exits: the sim, whose interlock it was, says it has none (WARN,
+        # as the fault injection is already), at once when DDS hears of the exit, else
+        # when the monitor's participant lease (Fast DDS's 20 s) runs out (seen once).
+        assert 'monitor gone' not in probe.sim_status[1], probe.sim_status
+        assert monitor.stop() == 0
+        level, message = probe.wait_for(
+            lambda: 'monitor gone' in probe.sim_status[1] and probe.sim_status,
+            'the sim to report the monitor gone', 30.0, (sim,))
+        assert level == WARN, message
     finally:
         monitor.stop()
         sim.stop()
