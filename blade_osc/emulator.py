@@ -197,8 +197,10 @@ class Emulator:
     def command_problem(self, limits: Limits) -> str | None:
         """Why new `limits` would leave the command in force out of range, or
         None. A command refused when sent must not stay integrated because a
-        limit was lowered after it; the rig's own brake (command timeout,
-        interlock) is a safe action and is not checked."""
+        limit was lowered after it. The brake of a command timeout or of an
+        interlock that holds is a safe action and is not checked; once the
+        interlock is released its brake is a torque command like any other
+        (set_interlock), so a lower max_brake_torque then waits for a new one."""
         if self.mode == 'torque' and abs(self.command) > limits.max_brake_torque:
             return (f'max_brake_torque = {limits.max_brake_torque}: the brake_torque in force, '
                     f'{self.command} N*m, would be out of range; command one within it first')
@@ -308,7 +310,13 @@ class Emulator:
                     self.failure = f'state diverged at t = {integrator.t:.6f} s'
                     return
                 state[:] = free
-                self.latched_at = 0.0
+                side, self.latched_at = self.latched_at, 0.0
+                if not abs(free[1]) < self.params.half_length:
+                    # Released in the last microseconds of the step (or at its
+                    # end): it moved less than the rounding of L, so it is
+                    # still on the stop, leaving it, not hitting it.
+                    state[1], state[2] = side, min(free[2] * side, 0.0) * side
+                    return
             else:
                 state[1], state[2] = self.latched_at, 0.0
                 return

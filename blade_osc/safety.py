@@ -409,10 +409,11 @@ class SafetyMonitor:
         self.repeated_samples += repeated
         rate = self.config.publish_rate
         if advanced and rate > 0.0 and math.isfinite(state.t):
-            # Whole periods between the stamps, less the one expected (1e-6
-            # of a period absorbs the stamps' nanosecond rounding; a sample
-            # off the grid, at a duration, is no gap).
-            skipped = math.floor((state.t - previous.t) * rate + 1e-6) - 1
+            # The stamps' indices on the k/publish_rate grid, each rounded to
+            # the nearest: the sim truncates a stamp to whole nanoseconds
+            # (up to rate * 1e-9 of a period off), and a sample off the grid
+            # (at a duration) rounds onto a neighbour, so neither is a gap.
+            skipped = round(state.t * rate) - round(previous.t * rate) - 1
             if skipped > 0:
                 self.missed_samples += skipped
                 self.last_gap = (now, skipped)

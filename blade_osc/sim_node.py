@@ -310,8 +310,11 @@ class SimRig(Entities):
             self.markers_timer = self.create_timer(1.0 / self._value('marker_rate'),
                                                    self._publish_markers, clock=steady)
         self.active = True
-        # A lifecycle publisher dropped whatever came while inactive.
+        # A lifecycle publisher dropped whatever came while inactive: the
+        # end-stop count, and the diagnostics (the next sample publishes them,
+        # as a change of level from none).
         self._publish_end_stop_hits()
+        self._last_level = None
         self._start_pacer()
         # The first sample (t = 0, or the initial state of a configure): not a
         # step off the publish grid, where a late wake-up's catch-up may have

@@ -399,6 +399,27 @@ def test_bounce_rest_leaves_the_stop_when_the_pull_turns_inward(max_angular_acce
     assert np.max(np.abs(reference.sol(t[after])[0] - x[after])) < 1e-11
 
 
+@pytest.mark.parametrize('before_end', [1e-7, 2e-6, 0.0])
+def test_a_release_at_the_end_of_a_step_is_no_impact(before_end):
+    """A bead released within microseconds of a step's end (or at its end)
+    moves less than the rounding of L in what is left of the step: it must
+    still leave the stop, not be counted as hitting it (the monitor trips on
+    the count). The slowing rate puts the release there."""
+    p = scenario('transient_iv')
+    limits = Limits(end_stop='bounce', restitution=0.5)
+    em = Emulator(p, DT, limits)
+    em.advance(5000)
+    assert em.state[1] == 1.0
+    hits, t_command, (omega_command, _) = em.end_stop_hits, em.t, em.omega()
+    omega_release = math.sqrt(p.k2 / p.mass - p.axial_force / (p.mass * p.half_length))
+    t_release = t_command + 1.5 + DT - before_end  # in the step ending at t_command + 1.501
+    limits.max_angular_accel = (omega_command - omega_release) / (t_release - t_command)
+    em.command_omega(0.0)
+    assert em.advance(2000)
+    assert em.end_stop_hits == hits
+    assert em.latched_at == 0.0 and em.state[1] < 1.0 - 1e-9
+
+
 # -- random command streams -----------------------------------------------------
 
 values = st.one_of(

@@ -4,6 +4,7 @@ Forecasts are checked against simulate(), the core's batch integrator at
 dt = 1 ms with its own exit location, so the two share only the equations.
 """
 import math
+import random
 
 import numpy as np
 import pytest
@@ -655,3 +656,24 @@ def test_a_stream_stuck_on_one_stamp_goes_stale(stream):
     assert assessment.tripped and assessment.levels[2] == STALE, assessment.statuses[2]
     assert f'no {stream} for more than 0.5 s' in monitor.interlock.reason
     assert assessment.statuses[2].values['repeated_samples'] == '99'
+
+
+@pytest.mark.parametrize('integration_rate, publish_rate', [(1000, 100), (3000, 3000),
+                                                            (30000, 3000), (70000, 7000)])
+def test_missed_samples_are_counted_at_rates_off_the_nanosecond_grid(integration_rate,
+                                                                     publish_rate):
+    """The sim stamps a sample with its sim time truncated to whole
+    nanoseconds (sim_node.stamp_parts, written out here): at 3000 Hz a period
+    is 333 333.3 ns, so the stamps' steps are not whole periods. A seeded
+    third of the samples dropped, single and in runs: each one is counted."""
+    monitor = SafetyMonitor(MonitorConfig(publish_rate=publish_rate, forecast_horizon=0.0))
+    steps_per_publish = integration_rate // publish_rate
+    dropped = set(random.Random(7).sample(range(1, 2999), 1000))
+    for k in range(3000):
+        if k in dropped:
+            continue
+        sec, nanosec = divmod(k * steps_per_publish * 1_000_000_000 // integration_rate,
+                              1_000_000_000)
+        t = sec + 1e-9 * nanosec  # as monitor_node.sim_time_of reads a stamp
+        monitor.on_joint_state(0.001 * k, RigState(t, 0.01 * k, 0.1, 0.0, 0.0, 0.0, 3.0))
+    assert monitor.missed_samples == 1000
