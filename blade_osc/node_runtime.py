@@ -309,6 +309,7 @@ def run_node(node_class, args=None, executor: str | None = None) -> int:
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.impl.implementation_singleton import rclpy_implementation
     from rclpy.signals import SignalHandlerOptions
 
     # SIGINT/SIGTERM only set a flag that the spin loop reads between waits,
@@ -318,7 +319,7 @@ def run_node(node_class, args=None, executor: str | None = None) -> int:
     try:
         rclpy.init(args=sys.argv if args is None else args,
                    signal_handler_options=SignalHandlerOptions.NO)
-    except RuntimeError as error:  # rcl's RCLError: e.g. a -p rule it cannot parse
+    except rclpy_implementation.RCLError as error:  # e.g. a -p rule rcl cannot parse
         print(f'{node_class.__name__}: bad ROS arguments: {error}', file=sys.stderr)
         return 2
     for signal_number in (signal.SIGINT, signal.SIGTERM):
