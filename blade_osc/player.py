@@ -38,13 +38,29 @@ class Profile:
     values: tuple[float, ...]
     end: float  # s after the start of play: then play is done
 
-    def due(self, elapsed: float) -> int:
-        """Index of the point in force `elapsed` s after the start, -1 before the first."""
+    def due(self, elapsed_ns: int) -> int:
+        """Index of the point in force `elapsed_ns` ns after the start, -1 before
+        the first. In whole nanoseconds, as the stamps are: in float seconds
+        0.04 - 0.03 is 0.009999999999999998, and a point at 0.01 s would go
+        out one /clock sample late."""
         index = -1
         for i, t in enumerate(self.times):
-            if t <= elapsed:
+            if to_ns(t) <= elapsed_ns:
                 index = i
         return index
+
+    def ended(self, elapsed_ns: int) -> bool:
+        return elapsed_ns >= to_ns(self.end)
+
+
+def to_ns(seconds: float) -> int:
+    """A time in s as whole nanoseconds, rounded to the nearest."""
+    return round(seconds * 1e9)
+
+
+def stamp_ns(sec: int, nanosec: int) -> int:
+    """A builtin_interfaces/Time's (sec, nanosec) as whole nanoseconds."""
+    return sec * 1_000_000_000 + nanosec
 
 
 def command_limits() -> dict[str, float]:

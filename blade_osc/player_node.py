@@ -35,8 +35,9 @@ from rclpy.utilities import remove_ros_args  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from .node_runtime import run_node  # noqa: E402
-from .player import PARAMETERS, TOPICS, Profile, load_profile, scenario_profile  # noqa: E402
+from .node_runtime import declare_checked, run_node  # noqa: E402
+from .player import (PARAMETERS, TOPICS, Profile, load_profile, scenario_profile,  # noqa: E402
+                     stamp_ns, to_ns)
 from .scenarios import scenario_names  # noqa: E402
 
 ACK_TIMEOUT = 5.0  # s (wall): how long to wait for the simulator to acknowledge the last command
@@ -46,16 +47,23 @@ class PlayerNode(Node):
     def __init__(self, profile: Profile):
         super().__init__('blade_player')
         self.profile = profile
-        self.start = None  # sim time of the first /clock sample, s
+        self.start = None  # sim time of the first /clock sample, ns
         self.sent = -1  # index of the last point published
         self.done = False
-        self.last_time = None  # sim time of the latest /clock sample, s
-        self.sent_at = None  # sim time of the last publication, s
+        self.last_time = None  # sim time of the latest /clock sample, ns
+        self.sent_at = None  # sim time of the last publication, ns
         self.published = 0  # commands published, resends included (logged at the end)
         # Re-sending the value in force keeps a simulator with a command
         # timeout (a dead-man's switch) obeying; a repeat changes nothing else.
-        self.resend_period = self.declare_parameter('resend_period',
-                                                    PARAMETERS['resend_period']).value
+        # Declared with its range, so a wrong type, a NaN or a negative value
+        # stops the start (exit 2, the key named) instead of turning the
+        # resends off. The player takes a params file shared by the rig's
+        # nodes whole: their keys are not its business.
+        declare_checked(self, {'resend_period': (
+            PARAMETERS['resend_period'], 'repeat the value in force this often, s of sim '
+            'time (0: only when it changes)', (0.0, 3600.0), False)},
+            known_elsewhere=set(getattr(self, '_parameter_overrides', {})))
+        self.resend_ns = to_ns(self.get_parameter('resend_period').value)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.publisher = self.create_publisher(Float64, profile.topic, reliable)
         self.create_subscription(Clock, '/clock', self._on_clock, reliable)
@@ -67,36 +75,37 @@ class PlayerNode(Node):
     def _on_clock(self, msg: Clock) -> None:
         if self.done:
             return
-        now = msg.clock.sec + 1e-9 * msg.clock.nanosec
+        now_ns = stamp_ns(msg.clock.sec, msg.clock.nanosec)
+        now = now_ns * 1e-9  # s, for the log
         if self.start is None and self.publisher.get_subscription_count() == 0:
             # A command sent before the simulator listens would be lost (volatile).
             self.get_logger().info(f'waiting for a subscriber on {self.publisher.topic_name}',
                                    once=True)
             return
-        if self.start is None or now < self.last_time:
+        if self.start is None or now_ns < self.last_time:
             if self.start is not None:
                 self.get_logger().warning(f'sim time went back to {now:.3f} s: playing again')
-            self.start, self.sent = now, -1
+            self.start, self.sent = now_ns, -1
             self.get_logger().info(f'playing from t = {now:.3f} s')
-        self.last_time = now
-        elapsed = now - self.start
-        index = self.profile.due(elapsed)
+        self.last_time = now_ns
+        elapsed_ns = now_ns - self.start
+        index = self.profile.due(elapsed_ns)
         if index > self.sent:
             # Points that fell due together: only the newest matters to the sim.
             value = self.profile.values[index]
             self.publisher.publish(Float64(data=value))
-            self.sent, self.sent_at = index, now
+            self.sent, self.sent_at = index, now_ns
             self.published += 1
             self.get_logger().info(f'{self.profile.topic} = {value:g} at t = {now:.3f} s')
-        elif index >= 0 and 0.0 < self.resend_period <= now - self.sent_at:
+        elif index >= 0 and 0 < self.resend_ns <= now_ns - self.sent_at:
             self.publisher.publish(Float64(data=self.profile.values[index]))
-            self.sent_at = now
+            self.sent_at = now_ns
             self.published += 1
-        if self.sent == len(self.profile.times) - 1 and elapsed >= self.profile.end:
+        if self.sent == len(self.profile.times) - 1 and self.profile.ended(elapsed_ns):
             self.done = True
             acked = self.publisher.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))
             self.get_logger().info(
-                f'done: profile played from t = {self.start:.3f} to {now:.3f} s, '
+                f'done: profile played from t = {self.start * 1e-9:.3f} to {now:.3f} s, '
                 f'{self.published} commands published'
                 + ('' if acked else ' (the last command was not acknowledged)'))
             rclpy.try_shutdown()  # ends run_node's spin: exit code 0

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import ros_processes as rp
 
-from blade_osc.player import Profile, check_profile, load_profile, scenario_profile
+from blade_osc.player import (Profile, check_profile, load_profile, scenario_profile, stamp_ns,
+                              to_ns)
 from blade_osc.scenarios import load_scenario, scenario_names
 
 LIMITS = {'brake_torque': 10.0, 'omega_cmd': 100.0}  # config/rig.yaml
@@ -43,7 +44,21 @@ def test_profile_file_format(tmp_path):
                     '1.5,-0.25\n')
     profile = load_profile(str(path), 'brake_torque')
     assert profile == Profile('brake_torque', (0.0, 1.5), (0.5, -0.25), 1.5)
-    assert [profile.due(t) for t in (-0.1, 0.0, 1.49, 1.5, 99.0)] == [-1, 0, 0, 1, 1]
+    assert [profile.due(to_ns(t)) for t in (-0.1, 0.0, 1.49, 1.5, 99.0)] == [-1, 0, 0, 1, 1]
+
+
+@pytest.mark.parametrize('start, point', [(0.03, 0.01), (0.0, 1.61), (0.0, 1.743),
+                                          (2.37, 0.42)])
+def test_a_point_is_due_at_the_clock_sample_of_its_time(start, point):
+    """Elapsed sim time in whole nanoseconds, from /clock stamps as the node
+    reads them: a point is due at the sample of its time, not the next one
+    (in float seconds 0.04 - 0.03 is 0.009999999999999998 < 0.01, and 1.61 or
+    1.743 s from a start at 0 fell just short the same way)."""
+    profile = Profile('brake_torque', (0.0, point), (0.0, 1.0), point)
+    started = stamp_ns(*divmod(to_ns(start), 1_000_000_000))
+    at_point = stamp_ns(*divmod(to_ns(start + point), 1_000_000_000))
+    assert profile.due(at_point - started) == 1 and profile.ended(at_point - started)
+    assert profile.due(at_point - started - 1) == 0
 
 
 @pytest.mark.parametrize('text, problem', [
@@ -91,6 +106,18 @@ def test_command_line_error_exits_2_before_ros():
                             capture_output=True, text=True, timeout=120, cwd=rp.REPO)
     assert result.returncode == 2, result.stderr
     assert '--profile needs --topic' in result.stderr and 'Traceback' not in result.stderr
+
+
+@pytest.mark.parametrize('value, words', [('-1.0', 'resend_period'), ('.nan', 'resend_period'),
+                                          ('1', 'wrong type')])
+def test_a_bad_resend_period_refuses_to_start(value, words):
+    """A negative or NaN resend_period would turn the resends off unseen, and a
+    wrong type ended in a traceback: all exit 2, naming the key."""
+    result = subprocess.run([sys.executable, '-m', 'blade_osc.player_node', '--scenario',
+                             'transient_i', '--ros-args', '-p', f'resend_period:={value}'],
+                            capture_output=True, text=True, timeout=120, cwd=rp.REPO)
+    assert result.returncode == 2, result.stderr
+    assert words in result.stderr and 'Traceback' not in result.stderr, result.stderr
 
 
 # --------------------------------------------------------------------------
