@@ -92,7 +92,12 @@ class GovernorNode(Node):
         if self.config.reached(omega):
             self._finish(t, omega)
             return
-        torque = choose_torque(self.config, omega, x, xdot, max(period, 0.0))
+        if not period > 0.0:
+            # The first sample, or sim time went back (a reset): the period,
+            # which caps the torque so that omega lands on the goal instead of
+            # running past it, is known from the next sample on.
+            return
+        torque = choose_torque(self.config, omega, x, xdot, period)
         self.publisher.publish(Float64(data=float(torque)))
         self.commands += 1
 

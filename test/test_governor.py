@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import math
+import time
 
 import numpy as np
 import pytest
@@ -220,6 +221,37 @@ def test_governor_node_keeps_r_y_inside_the_limit(tmp_path, assert_loopback_only
         assert peak <= RY_TARGET, f'peak |R_y| = {peak:.3f} N'
         # The fastest constant brake within the limit takes 1.07 s.
         assert t_stop < 1.0, f'stopped at t = {t_stop:.3f} s'
+    finally:
+        probe.close()
+        processes.stop_all()
+
+
+@pytest.mark.skipif(importlib.util.find_spec('rclpy') is None, reason='rclpy not installed')
+def test_governor_node_started_near_the_goal_lands_on_it(tmp_path):
+    """A spin-up from 3 to 3.02 rad/s (transient V: constant omega): the torque
+    is capped so that one sample period lands on the goal. The first sample
+    has no period yet; commanded uncapped there, the drive ran the shaft to
+    3.1 rad/s, five times the step."""
+    from sensor_msgs.msg import JointState
+    processes = rp.Processes()
+    probe = rp.Probe('governor_goal_probe')
+    try:
+        probe.watch(JointState, '/joint_states')
+        sim = processes.start(rp.sim(tmp_path, 'transient_v', '-p', 'real_time_factor:=0.5'))
+        governor = processes.start(rp.NodeProcess(
+            'governor_node', ['--ros-args', '-p', 'direction:=up', '-p', 'omega_goal:=3.02'],
+            tmp_path / 'governor.log'))
+        node = probe.node
+        rp.wait_until(lambda: node.count_subscribers('/joint_states') >= 2
+                      and node.count_subscribers('/brake_torque') >= 1,
+                      'the governor and the sim to connect', rp.STARTUP_TIMEOUT,
+                      alive=processes.assert_alive)
+        probe.unpause_sim()
+        assert governor.wait(timeout=60) == 0, governor.output()
+        time.sleep(0.5)  # samples after the governor's last command
+        omegas = [j.velocity[0] for j in probe.messages('/joint_states')]
+        assert omegas[0] == 3.0 and 3.02 - 1e-9 <= omegas[-1], omegas[-5:]
+        assert max(omegas) <= 3.02 + 1e-9, f'ran past the goal to {max(omegas):.4f} rad/s'
     finally:
         probe.close()
         processes.stop_all()
