@@ -209,6 +209,14 @@ def build(bag: str | None, scenario: str | None, ry_limit: float | None = None,
     return figure(curves, title, length, ry_limit)
 
 
+def positive(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    value = float(text)
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f'{text}: must be a finite number > 0')
+    return value
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(
         prog='plot', description='Draw x(t), R_y(t) and the path rho(theta) of a bag or of '
@@ -218,13 +226,15 @@ def main(argv=None):
                         help='a paper scenario: simulate() and the closed form (with a bag: '
                         'the closed form over the bag)')
     parser.add_argument('-o', '--output', required=True, type=Path, help='PNG file to write')
-    parser.add_argument('--ry-limit', type=float, help='R_y limit drawn, N (default: '
+    parser.add_argument('--ry-limit', type=positive, help='R_y limit drawn, N (default: '
                         'ry_limit of config/rig.yaml)')
-    parser.add_argument('--half-length', type=float, help='L drawn, m (default: the '
+    parser.add_argument('--half-length', type=positive, help='L drawn, m (default: the '
                         'scenario\'s, else config/rig.yaml)')
     options = parser.parse_args(argv)
     if options.bag is None and options.scenario is None:
         parser.error('give a bag directory, --scenario NAME, or both')
+    if not options.output.parent.is_dir():  # before the work, not after it
+        parser.error(f'-o {options.output}: no directory {options.output.parent}')
     try:
         fig, curves = build(options.bag, options.scenario, options.ry_limit,
                             options.half_length)

@@ -49,9 +49,10 @@ def message_class(msgtype: str):
 
 
 class RecordNode(Node):
-    def __init__(self, output: Path, topics):
-        super().__init__('blade_record')
-        self.topics = [self.resolve_topic_name(topic) for topic in topics]
+    def __init__(self, output: Path, topics, **kwargs):
+        super().__init__('blade_record', **kwargs)
+        # Once each, in the order given: `joint_states /joint_states` is one topic.
+        self.topics = list(dict.fromkeys(self.resolve_topic_name(topic) for topic in topics))
         self.bag = BagWriter(output)  # last: nothing after it may fail and leave it open
         self.pending = list(self.topics)  # not subscribed yet
         self.received = 0

@@ -198,8 +198,11 @@ def start_when_connected(node, executor, subscribers, children, SetBool,
                 result = pending.result()
                 # A resend refused because the run already halted or reached
                 # its duration: the first one was taken, and the run is over.
-                return result.success or (sent > 1 and result.message.startswith(
-                    ('refused: halted', 'refused: at the duration')))
+                if result.success or (sent > 1 and result.message.startswith(
+                        ('refused: halted', 'refused: at the duration'))):
+                    return True
+                print(f'rig: the sim refused to start: {result.message}', file=sys.stderr)
+                return False
             if time.monotonic() - sent_at < UNPAUSE_RESEND_AFTER:
                 continue
             # No reply: the sim may have acted on it but dropped the reply

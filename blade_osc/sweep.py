@@ -25,7 +25,7 @@ The columns: brake_torque [N*m] as above; discriminant [1/s^2] and
 oscillatory (1/0) below; x_sign_changes; t_exit [s], when |x| first reaches
 half_length (empty: still on the rod at t_end); peak_abs_R_y [N] and
 peak_abs_x [m], max |R_y| and max |x| over the run; t_stop [s], where the run
-ended (t_exit, or t_end on the dt grid); error, empty unless the point failed.
+ended (t_exit, or t_end); error, empty unless the point failed.
 
 Oscillatory. The paper calls a transient oscillatory when "the elastic
 features are the prevailing ones" (c = omega0^2 - k2/m < 0, transients I, III,
@@ -93,6 +93,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from .params import RigParams  # noqa: E402
+from .plot import positive  # noqa: E402
 from .scenarios import config_dir, load_scenario, read_ros_parameters, scenario_names  # noqa: E402
 from .simulate import simulate  # noqa: E402
 
@@ -167,7 +168,7 @@ class PointResult:
     t_exit: float | None = None  # s; None: still on the rod at t_end
     peak_abs_R_y: float | None = None  # N
     peak_abs_x: float | None = None  # m
-    t_stop: float | None = None  # s: t_exit, or the last sample before t_end
+    t_stop: float | None = None  # s: t_exit, or t_end (simulate() ends there)
     error: str = ''
 
 
@@ -439,7 +440,7 @@ def main(argv=None):
                         'pool)')
     parser.add_argument('--chunk-size', type=int, help='points per task (default: about '
                         f'{CHUNKS_PER_WORKER} tasks per worker)')
-    parser.add_argument('--ry-limit', type=float, help='|R_y| contour drawn, N (default: '
+    parser.add_argument('--ry-limit', type=positive, help='|R_y| contour drawn, N (default: '
                         'ry_limit of config/rig.yaml)')
     parser.add_argument('-o', '--output', required=True, type=Path,
                         help='directory for sweep.csv and sweep.png (created)')

@@ -237,7 +237,7 @@ def test_governor_node_started_near_the_goal_lands_on_it(tmp_path):
     probe = rp.Probe('governor_goal_probe')
     try:
         probe.watch(JointState, '/joint_states')
-        sim = processes.start(rp.sim(tmp_path, 'transient_v', '-p', 'real_time_factor:=0.5'))
+        processes.start(rp.sim(tmp_path, 'transient_v', '-p', 'real_time_factor:=0.5'))
         governor = processes.start(rp.NodeProcess(
             'governor_node', ['--ros-args', '-p', 'direction:=up', '-p', 'omega_goal:=3.02'],
             tmp_path / 'governor.log'))

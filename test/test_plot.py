@@ -177,3 +177,26 @@ def test_command_line(bag, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         plot.main(['-o', str(tmp_path / 'x.png')])
     assert exit_info.value.code == 2 and 'give a bag directory' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('args, words', [
+    (['--half-length', 'nan'], 'argument --half-length: nan: must be a finite number > 0'),
+    (['--ry-limit', 'nan'], 'argument --ry-limit: nan: must be a finite number > 0'),
+    (['--ry-limit', '-3'], 'argument --ry-limit: -3: must be a finite number > 0'),
+])
+def test_bad_numbers_are_refused_before_drawing(args, words, tmp_path, capsys):
+    """A NaN L ended in a matplotlib traceback, and a NaN limit was drawn as
+    "nan N": both exit 2 with the reason, and nothing is written."""
+    out = tmp_path / 'x.png'
+    with pytest.raises(SystemExit) as exit_info:
+        plot.main(['--scenario', 'transient_i', *args, '-o', str(out)])
+    assert exit_info.value.code == 2 and words in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_an_output_in_a_missing_directory_is_refused_first(tmp_path, capsys):
+    """It failed with FileNotFoundError after all the work; now at once."""
+    out = tmp_path / 'missing' / 'x.png'
+    with pytest.raises(SystemExit) as exit_info:
+        plot.main(['--scenario', 'transient_i', '-o', str(out)])
+    assert exit_info.value.code == 2 and 'no directory' in capsys.readouterr().err

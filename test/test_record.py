@@ -66,6 +66,29 @@ def start_recording(tmp_path, processes, probe, *topics, duration: float = DURAT
 
 
 @needs_rclpy
+def test_a_topic_named_twice_is_recorded_once(tmp_path):
+    """`record joint_states /joint_states clock` names two topics: adding the
+    first one twice to the bag raised (rosbags: a connection can only be added
+    once) and ended the recorder in a traceback."""
+    import rclpy
+    from rclpy.context import Context
+
+    from blade_osc.record_node import RecordNode
+    context = Context()
+    rclpy.init(context=context, args=[])
+    try:
+        node = RecordNode(tmp_path / 'bag', ['joint_states', '/joint_states', 'clock'],
+                          context=context)
+        try:
+            assert node.topics == ['/joint_states', '/clock']
+        finally:
+            node.bag.close()
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@needs_rclpy
 def test_sigint_closes_the_bag_with_every_message(tmp_path, assert_loopback_only):
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState

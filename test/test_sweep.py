@@ -78,6 +78,14 @@ def test_cli_raises_on_bad_range_with_the_reason(tmp_path, capsys):
     assert not (tmp_path / 'sweep.csv').exists()
 
 
+def test_cli_refuses_a_limit_that_is_not_a_positive_number(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        sweep.main(['--ry-limit', 'nan', '-o', str(tmp_path)])
+    assert exit_.value.code == 2
+    assert 'argument --ry-limit: nan: must be a finite number > 0' in capsys.readouterr().err
+    assert not (tmp_path / 'sweep.csv').exists()
+
+
 @pytest.mark.parametrize('axes, match', [
     (((), (0.1,), (1.0,)), 'k2 = \\(\\): needs one or more finite values'),
     (((1.0,), (0.1, math.nan), (1.0,)), 'q = .*needs one or more finite values'),
