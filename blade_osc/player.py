@@ -77,6 +77,12 @@ def check_profile(profile: Profile, limits: dict[str, float] | None = None) -> P
         raise ValueError('a profile needs at least one (t, value) point')
     limit = (limits or command_limits())[profile.topic]
     unit = TOPICS[profile.topic][0]
+    if profile.times[0] != 0.0:
+        # Play starts at t = 0: a first point later would leave the rig on
+        # whatever it had until then (and a typo in the first line, taken for
+        # a header, would do exactly that).
+        raise ValueError(f'the first point is at t = {profile.times[0]} s: a profile starts at '
+                         't = 0 (was the line before it taken for a header?)')
     previous = -math.inf
     for t, value in zip(profile.times, profile.values):
         if not (math.isfinite(t) and t >= 0.0 and t > previous):

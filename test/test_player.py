@@ -69,6 +69,7 @@ def test_a_point_is_due_at_the_clock_sample_of_its_time(start, point):
     ('0, 1\nfoo, 2\n', 'expected "t, value"'),
     ('0, 1, 2\n', 'expected "t, value"'),
     ('# nothing\n', 'no (t, value) points'),
+    ('O, 1\n2, 3\n', 'the first point is at t = 2.0 s: a profile starts at t = 0'),  # O for 0
 ])
 def test_bad_profile_files_are_refused(tmp_path, text, problem):
     path = tmp_path / 'bad.csv'
