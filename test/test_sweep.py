@@ -70,19 +70,15 @@ def test_parse_axis_raises_on_bad_text(text, match):
         parse_axis(text)
 
 
-def test_cli_raises_on_bad_range_with_the_reason(tmp_path, capsys):
+@pytest.mark.parametrize('args, reason', [
+    (['--k2', '40:0:9'], "argument --k2: '40:0:9': start must be less than stop"),
+    (['--ry-limit', 'nan'], 'argument --ry-limit: nan: must be a finite number > 0'),
+])
+def test_cli_refuses_bad_arguments_with_the_reason(args, reason, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:
-        sweep.main(['--k2', '40:0:9', '-o', str(tmp_path)])
+        sweep.main([*args, '-o', str(tmp_path)])
     assert exit_.value.code == 2
-    assert "argument --k2: '40:0:9': start must be less than stop" in capsys.readouterr().err
-    assert not (tmp_path / 'sweep.csv').exists()
-
-
-def test_cli_refuses_a_limit_that_is_not_a_positive_number(tmp_path, capsys):
-    with pytest.raises(SystemExit) as exit_:
-        sweep.main(['--ry-limit', 'nan', '-o', str(tmp_path)])
-    assert exit_.value.code == 2
-    assert 'argument --ry-limit: nan: must be a finite number > 0' in capsys.readouterr().err
+    assert reason in capsys.readouterr().err
     assert not (tmp_path / 'sweep.csv').exists()
 
 
