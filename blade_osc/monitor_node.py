@@ -20,7 +20,9 @@ Topics (relative names, like the simulator's; reliable, depth 10):
               ~/interlock      std_msgs/Bool  transient local, depth 1: true on latching,
                                false on a ~/reset that releases it (nothing before the first
                                latch: a new monitor does not release its predecessor's); the
-                               sim obeys it (interlock_topic: brakes, refuses drive commands)
+                               sim obeys it (interlock_topic: brakes, refuses drive commands);
+                               its liveliness (interlock_lease) is asserted at each tick
+                               while active, and the sim latches when it lapses
               brake_torque     max_brake_torque while the interlock is latched (interlock: brake),
                                for a rig that does not listen to ~/interlock
 Service: ~/reset (Trigger) releases the interlock; it re-latches at once if the
@@ -42,11 +44,12 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, UInt32
 from std_srvs.srv import Trigger
@@ -64,6 +67,10 @@ TOPIC_PARAMETERS = {
                             'obeys (std_msgs/Bool, transient local): a latch a previous monitor '
                             'left is taken over, reported and released by ~/reset ("": none)',
                             None, True),
+    'interlock_lease': (1.0, 'liveliness lease offered on ~/interlock (manual by topic, '
+                        'asserted at every 10 Hz tick while active), s: the sim latches its '
+                        'interlock when it lapses; no longer than the sim\'s interlock_lease, '
+                        'and 0 (none offered) or at least 3 ticks', (0.0, 60.0), True),
 }
 TICK_PERIOD = 0.1  # s, steady: forecast, freshness, and the latched brake re-sent at 10 Hz
 DIAGNOSTICS_PERIOD = 1.0  # s, steady
@@ -111,7 +118,19 @@ class MonitorSteps(Entities):
         # The latch itself, for the sim to obey (its interlock_topic): the
         # re-sent brakes below leave a controller's command in force until
         # they arrive, the sim's own interlock not even for a step.
-        self.interlock_pub = self._publisher(Bool, '~/interlock', latched)
+        # Its liveliness is this monitor's heartbeat for the sim's watchdog
+        # (interlock_lease): asserted by hand at each tick, so it lapses when
+        # the monitor stops assessing, whether it hangs, dies or is deactivated.
+        lease = self.get_parameter('interlock_lease').value
+        if 0 < lease < 3 * TICK_PERIOD:
+            raise ConfigError(f'interlock_lease = {lease:g} s: 0 (none) or at least '
+                              f'{3 * TICK_PERIOD:g} s, 3 ticks at which it is asserted')
+        heartbeat = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        if lease > 0:
+            heartbeat.liveliness = LivelinessPolicy.MANUAL_BY_TOPIC
+            heartbeat.liveliness_lease_duration = Duration(seconds=lease)
+        self.interlock_pub = self._publisher(Bool, '~/interlock', heartbeat)
         self.brake_pub = self._publisher(Float64, 'brake_torque', reliable)
         own = self._own
         own(self.create_subscription(JointState, 'joint_states', self._on_joint_states, reliable))
@@ -150,6 +169,7 @@ class MonitorSteps(Entities):
             self.create_timer(DIAGNOSTICS_PERIOD, lambda: self._evaluate(publish=True),
                               clock=steady)]
         self.active = True
+        self._assert_liveliness()
         self._levels = self._safe = None  # publish both at once
         self._take_over_rig_latch()  # reported while this monitor was inactive
         self._evaluate(publish=True)
@@ -277,10 +297,19 @@ class MonitorSteps(Entities):
                 raise
             # SIGINT/SIGTERM shut rclpy down under a running callback: nobody to tell.
 
+    def _assert_liveliness(self) -> None:
+        try:
+            self.interlock_pub.assert_liveliness()
+        except Exception:
+            if self.context.ok():
+                raise
+            # Shut down under a running callback, as in _publish.
+
     def _brake(self) -> None:
         self._publish(self.brake_pub, Float64(data=self.core.config.max_brake_torque))
 
     def _on_tick(self) -> None:
+        self._assert_liveliness()
         self.core.update_forecast()
         self._evaluate()
         if self.core.interlock.latched:

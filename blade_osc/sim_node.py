@@ -9,7 +9,10 @@ Topics (relative names, so a namespace or remapping moves them together):
   subscribes  brake_torque  std_msgs/Float64  N*m   > 0 brakes, < 0 drives
               omega_cmd     std_msgs/Float64  rad/s setpoint, tracked at max_angular_accel
               blade_monitor/interlock  std_msgs/Bool  (interlock_topic) the monitor's latch:
-                            while true, brake with max_brake_torque, refuse drive/omega
+                            while true, brake with max_brake_torque, refuse drive/omega;
+                            the same, latched, once its writer was live and lets its
+                            liveliness lease (interlock_lease) lapse, until a live
+                            monitor sends false (its ~/reset)
   publishes   joint_states     sensor_msgs/JointState     rotor_joint, bead_joint, lift_joint
               reaction_wrench  geometry_msgs/WrenchStamped frame `bead`: force (0, R_y, R_z)
               /clock           rosgraph_msgs/Clock         when publish_clock
@@ -39,11 +42,13 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.lifecycle import LifecycleNode
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (DurabilityPolicy, LivelinessPolicy, QoSPolicyKind, QoSProfile,
+                       ReliabilityPolicy)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, UInt32
@@ -104,6 +109,12 @@ SIM_PARAMETERS = {
                         '(std_msgs/Bool, transient local): while true the sim brakes with '
                         'max_brake_torque and refuses drive and omega commands ("": none)', None,
                         True),
+    'interlock_lease': (1.0, 'watchdog on the monitor: once a live writer on interlock_topic '
+                        'was heard, the sim brakes with max_brake_torque and refuses drive and '
+                        'omega commands while none asserts its liveliness within this lease (a '
+                        'monitor that hangs, is killed, exits or is deactivated), s of wall-clock '
+                        'time; writers must offer a lease no longer than this (0: no watchdog, '
+                        'any writer; a lost monitor is only reported)', (0.0, 60.0), True),
     'command_timeout': (0.0, 'brake with max_brake_torque when no valid command came for this '
                         'long, s of sim time (0: off)', (0.0, 1e6), False),
     'marker_rate': (20.0, 'rig_markers publications per second of wall-clock time (a view, '
@@ -247,20 +258,37 @@ class SimRig(Entities):
                                            reliable))
         self._own(self.create_subscription(Float64, 'omega_cmd', self._on_omega_cmd, reliable))
         self.interlock_sub = None
-        # Whether a monitor's ~/interlock writer is matched now, and whether
-        # one was and is gone (it exited, or its DDS lease ran out after a
-        # crash): the rig then has no interlock, which the level says (WARN).
-        self._monitor_matched = False
+        # The monitor's latch as last sent, and the watchdog on it: whether a
+        # writer on interlock_topic is matched and (with a lease) alive now,
+        # whether one was since configure, and whether it is gone (it exited,
+        # hangs, was killed or deactivated). Without a lease that is only
+        # reported (WARN); with one it latches the interlock (_lost_latch)
+        # until a live monitor sends false, since a rig whose interlock is
+        # gone is not safe.
+        self._monitor_latch = self._lost_latch = False
+        self._monitor_matched = self._monitor_alive = self._monitor_seen = False
         self._monitor_lost = False
+        # A writer DDS will not match (say a longer lease, or none): its latch is never heard.
+        self._monitor_incompatible = None
+        self.interlock_lease = get('interlock_lease')
         if get('interlock_topic'):
             # Transient local: a sim started after the monitor latched gets the latch.
+            # The lease is requested of any writer: the monitor asserts its
+            # liveliness by hand (manual by topic) from its 10 Hz tick, so a
+            # monitor whose executor hangs lets it lapse, which an automatic
+            # one, asserted by the DDS threads, would not.
+            qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            if self.interlock_lease > 0:
+                qos.liveliness = LivelinessPolicy.AUTOMATIC  # the weakest kind a writer may offer
+                qos.liveliness_lease_duration = Duration(seconds=self.interlock_lease)
             try:
                 self.interlock_sub = self._own(self.create_subscription(
-                    Bool, get('interlock_topic'), self._on_interlock,
-                    QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL),
+                    Bool, get('interlock_topic'), self._on_interlock, qos,
                     event_callbacks=SubscriptionEventCallbacks(
-                        matched=self._on_interlock_matched)))
+                        matched=self._on_interlock_matched,
+                        liveliness=self._on_interlock_liveliness,
+                        incompatible_qos=self._on_interlock_incompatible)))
             except InvalidTopicNameException as error:
                 raise ConfigError(f'interlock_topic = {get("interlock_topic")!r}: {error}') \
                     from None
@@ -467,10 +495,70 @@ class SimRig(Entities):
 
     @locked
     def _on_interlock(self, msg: Bool) -> None:
-        if bool(msg.data) == self.emulator.interlocked:
+        self._monitor_latch = bool(msg.data)
+        if not msg.data:  # a live monitor's release (its ~/reset) ends a loss's latch too
+            self._lost_latch = False
+        if self._obey_interlock():
+            self._publish_diagnostics()
+
+    @locked
+    def _on_interlock_matched(self, status) -> None:
+        self._monitor_matched = status.current_count > 0
+        self._watch_monitor()
+
+    @locked
+    def _on_interlock_liveliness(self, status) -> None:
+        self._monitor_alive = status.alive_count > 0
+        self._watch_monitor()
+
+    @locked
+    def _on_interlock_incompatible(self, status) -> None:
+        try:
+            self._monitor_incompatible = QoSPolicyKind(status.last_policy_kind).name
+        except ValueError:
+            self._monitor_incompatible = str(status.last_policy_kind)
+        self.get_logger().error(
+            f'a writer on {self.interlock_sub.topic_name} offers a QoS this sim cannot match '
+            f'({self._monitor_incompatible}; a writer must offer a liveliness lease no longer '
+            f'than interlock_lease = {self.interlock_lease:g} s): its latch is not heard')
+        self._publish_diagnostics()
+
+    def _watch_monitor(self) -> None:
+        present = self._monitor_matched and (self._monitor_alive or not self.interlock_lease)
+        self._monitor_seen = self._monitor_seen or present
+        lost = self._monitor_seen and not present
+        if lost == self._monitor_lost:
             return
-        self.emulator.set_interlock(bool(msg.data))
-        if msg.data:
+        self._monitor_lost = lost
+        topic = self.interlock_sub.topic_name
+        if not lost:
+            self.get_logger().info(
+                f'a live monitor is back on {topic}' + (
+                    ": the interlock holds until its ~/reset" if self._lost_latch else ''))
+        elif self.interlock_lease:
+            # Latched, not just held while it is gone: a monitor back (restarted, or one
+            # that hung and resumed) takes the latch over from ~/interlocked, as after
+            # any latch, and its ~/reset releases it; nothing releases it unseen.
+            self._lost_latch = True
+            self.get_logger().error(
+                f'the monitor is gone (no writer on {topic} asserted its liveliness within '
+                f'interlock_lease = {self.interlock_lease:g} s): braking with max_brake_torque '
+                "until a live monitor's ~/reset")
+        else:
+            self.get_logger().error(f'the monitor is gone (no writer on {topic}): nothing '
+                                    'interlocks the rig until one is back (interlock_lease 0)')
+        self._obey_interlock()
+        self._publish_diagnostics()
+
+    def _obey_interlock(self) -> bool:
+        """Engage the emulator's interlock while the monitor's latch or a
+        monitor loss's holds; release it when neither does. True if that
+        changed it."""
+        engaged = self._monitor_latch or self._lost_latch
+        if engaged == self.emulator.interlocked:
+            return False
+        self.emulator.set_interlock(engaged)
+        if engaged:
             self.get_logger().warning(
                 f'interlock engaged: braking with max_brake_torque = '
                 f'{self.emulator.limits.max_brake_torque:g} N*m, refusing drive and omega '
@@ -478,21 +566,7 @@ class SimRig(Entities):
         else:
             self.get_logger().info('interlock released: the brake holds until the next command')
         self.interlocked_pub.publish(Bool(data=self.emulator.interlocked))
-        self._publish_diagnostics()
-
-    def _on_interlock_matched(self, status) -> None:
-        matched = status.current_count > 0
-        lost = self._monitor_matched and not matched
-        self._monitor_matched = matched
-        if matched:
-            self._monitor_lost = False
-        elif lost:
-            self._monitor_lost = True
-            self.get_logger().error(
-                f'the monitor is gone (no writer on {self.interlock_sub.topic_name}): '
-                'nothing interlocks the rig until one is back')
-        if lost or matched:
-            self._publish_diagnostics()
+        return True
 
     def _log_refusal(self, reason: str | None) -> None:
         if reason is None:
@@ -708,7 +782,8 @@ class SimRig(Entities):
         if self.halt_reason or self._wakeup_error():
             return DiagnosticStatus.ERROR
         if (self.emulator.latched_at or self.emulator.timed_out or self.emulator.interlocked
-                or self._monitor_lost or self.faults.active() != 'none'):
+                or self._monitor_lost or self._monitor_incompatible
+                or self.faults.active() != 'none'):
             return DiagnosticStatus.WARN
         return DiagnosticStatus.OK
 
@@ -734,9 +809,18 @@ class SimRig(Entities):
                               f'command came for {emulator.command_timeout:g} s')
         else:
             status.message = 'paused' if self.paused else 'running'
-        if self._monitor_lost:
+        if self._monitor_lost and self.interlock_lease:
+            status.message += (' (monitor gone: no live writer on interlock_topic; latched until '
+                               "a live monitor's ~/reset)")
+        elif self._monitor_lost:
             status.message += (' (monitor gone: no writer on interlock_topic, nothing interlocks '
                                'the rig)')
+        elif self._lost_latch:
+            status.message += (" (latched when the monitor was gone: the monitor's ~/reset "
+                               'releases it)')
+        if self._monitor_incompatible:
+            status.message += (f' (a writer on interlock_topic is not matched: incompatible '
+                               f'{self._monitor_incompatible}, its latch is not heard)')
         if self.faults.active() != 'none':
             status.message += f' (fault injection: {self.faults.active()})'
         now = time.monotonic_ns()
@@ -774,6 +858,11 @@ class SimRig(Entities):
         values.update({'command_timeout': f'{emulator.command_timeout:g}',
                        'timed_out': str(emulator.timed_out).lower(),
                        'interlocked': str(emulator.interlocked).lower(),
+                       # The interlock's two causes: the monitor's latch, and the
+                       # monitor's loss (with interlock_lease > 0); and the monitor gone now.
+                       'monitor_latch': str(self._monitor_latch).lower(),
+                       'monitor_lost_latch': str(self._lost_latch).lower(),
+                       'monitor_lost': str(self._monitor_lost).lower(),
                        # A monitor renamed or remapped away from interlock_topic shows here as 0.
                        'interlock_publishers': (
                            str(self.count_publishers(self.interlock_sub.topic_name))

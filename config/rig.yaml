@@ -54,6 +54,9 @@
     restitution: 0.5
     duration: 0.0
     interlock_topic: blade_monitor/interlock  # the monitor's ~/interlock, obeyed; "": none
+    # s of wall-clock time: the monitor offers this liveliness lease on ~/interlock and
+    # asserts it at 10 Hz; the sim latches its interlock when it lapses; 0: no watchdog
+    interlock_lease: 1.0
     # Fault injection (what is published only; the integrator's truth is untouched)
     fault_freeze: false
     fault_drop_fraction: 0.0

@@ -176,7 +176,8 @@ def test_an_inactive_sim_reports_a_release_of_the_interlock(tmp_path):
     ~/interlocked says so in every state: a release while inactive, dropped by
     a lifecycle publisher, would leave true cached for a monitor started later."""
     from lifecycle_msgs.msg import Transition
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Bool
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -185,7 +186,13 @@ def test_an_inactive_sim_reports_a_release_of_the_interlock(tmp_path):
     try:
         sim = processes.start(LifecycleProcess('sim_node', ['--ros-args'], tmp_path / 'sim.log'))
         probe = rp.Probe('lifecycle_interlock_probe')
-        interlock = probe.node.create_publisher(Bool, '/blade_monitor/interlock', latched)
+        # A writer on interlock_topic offers a lease no longer than the sim's
+        # interlock_lease (1 s); an automatic one is asserted by DDS itself.
+        heartbeat = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                               liveliness=LivelinessPolicy.AUTOMATIC,
+                               liveliness_lease_duration=Duration(seconds=1.0))
+        interlock = probe.node.create_publisher(Bool, '/blade_monitor/interlock', heartbeat)
         reports = []
         probe.node.create_subscription(Bool, '/blade_sim/interlocked',
                                        lambda msg: reports.append(msg.data), latched)
@@ -270,6 +277,7 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
     from diagnostic_msgs.msg import DiagnosticArray
     from lifecycle_msgs.msg import Transition
     from std_msgs.msg import Bool
+    from std_srvs.srv import Trigger
     processes = rp.Processes()
     probe = None
     try:
@@ -280,6 +288,7 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
         probe = rp.Probe('lifecycle_monitor_probe')
         probe.watch(DiagnosticArray, '/diagnostics')
         probe.watch(Bool, '/blade_monitor/safe')
+        probe.watch(Bool, '/blade_sim/interlocked')
         life = Lifecycle(probe, 'blade_monitor')
         life.wait_for_services(monitor)
         assert life.transition(Transition.TRANSITION_CONFIGURE)
@@ -310,10 +319,24 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
         assert (len(monitor_statuses(probe)),
                 len(probe.messages('/blade_monitor/safe'))) == before, 'published while inactive'
 
+        # An inactive monitor asserts no liveliness on ~/interlock: past
+        # interlock_lease (1 s) the sim latched its interlock, as for a monitor
+        # gone, and reported it on ~/interlocked.
+        rp.wait_until(lambda: probe.messages('/blade_sim/interlocked')
+                      and probe.messages('/blade_sim/interlocked')[-1].data,
+                      'the sim latched by the inactive monitor', alive=processes.assert_alive)
         assert life.transition(Transition.TRANSITION_ACTIVATE)  # publishes ~/safe again at once
         rp.wait_until(lambda: len(probe.messages('/blade_monitor/safe')) > before[1],
                       '~/safe after activating again', alive=processes.assert_alive)
-        assert probe.messages('/blade_monitor/safe')[-1].data
+        # Active again, it takes that latch over (not safe) until its ~/reset.
+        assert probe.messages('/blade_monitor/safe')[-1].data is False
+        reset = probe.node.create_client(Trigger, '/blade_monitor/reset')
+        response = Lifecycle.call(reset, Trigger.Request(), idempotent=True)
+        assert response.success, response.message
+        rp.wait_until(lambda: probe.messages('/blade_monitor/safe')[-1].data
+                      and not probe.messages('/blade_sim/interlocked')[-1].data,
+                      "~/safe true and the sim released by the monitor's ~/reset",
+                      alive=processes.assert_alive)
         assert assert_loopback_only([sim.pid, monitor.pid])
         # Shut down from active (the sim test shuts down from inactive): all released.
         assert life.transition(Transition.TRANSITION_ACTIVE_SHUTDOWN)

@@ -466,6 +466,96 @@ def test_samples_the_monitor_never_got_are_counted_and_warn(probe, tmp_path):
         sim.stop()
 
 
+def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
+    """SIGSTOP the monitor: a hang that keeps its DDS participant and its lease
+    alive (the Fast DDS threads would go on asserting an automatic
+    liveliness). Its ~/interlock's manual liveliness lapses after
+    interlock_lease (1 s, config/rig.yaml), and the sim latches its own
+    interlock: it brakes with max_brake_torque and refuses an omega command.
+    SIGCONT: the monitor is back, the latch holds, and its ~/reset releases it.
+    Before the hang, a live monitor trips nothing for longer than the lease."""
+    monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML)
+    sim = Process(tmp_path, 'sim', 'blade_osc.sim_node', '--params-file', RIG_YAML)
+    both = (monitor, sim)
+    stopped = False
+    try:
+        probe.wait_for(lambda: probe.safe and probe.safe[-1][1] is True, '~/safe true',
+                       STARTUP_TIMEOUT, both)
+        alive_since = time.monotonic()
+        # 2.5 leases and the sim's 1 Hz diagnostics: a live monitor latches nothing (a
+        # loss's latch would still show, as only a ~/reset releases it).
+        probe.wait_for(lambda: time.monotonic() - alive_since >= 2.5 and probe.sim_values,
+                       "2.5 s, and the sim's diagnostics", TIMEOUT, both)
+        values = probe.sim_values
+        assert (values['interlocked'], values['monitor_lost'], values['monitor_lost_latch']) \
+            == ('false', 'false', 'false'), values
+        assert probe.safe[-1][1] is True
+        conftest.assert_loopback_only([sim.pid, monitor.pid])
+
+        os.kill(monitor.pid, signal.SIGSTOP)
+        stopped, hung_at = True, time.monotonic()
+        probe.wait_for(lambda: probe.sim_values.get('monitor_lost_latch') == 'true',
+                       'the sim to latch on the hung monitor', TIMEOUT, both)
+        delay = time.monotonic() - hung_at
+        values = probe.sim_values
+        assert values['interlocked'] == 'true' and values['mode'] == 'interlock', values
+        assert float(values['command']) == MAX_BRAKE_TORQUE
+        assert probe.sim_status[0] == WARN and 'monitor gone' in probe.sim_status[1]
+        # The lease runs from the last assertion, at most a tick (0.1 s) before the stop.
+        assert 0.85 <= delay, delay
+        print(f'\nhung monitor: the sim latched {delay * 1e3:.0f} ms after SIGSTOP '
+              '(interlock_lease 1 s)')
+        probe.wait_for(lambda: any(j[4] == pytest.approx(-MAX_BRAKE_TORQUE, rel=1e-9)
+                                   for j in probe.joints[-5:]), 'the brake in the state',
+                       TIMEOUT, (sim,))
+        refused = int(probe.sim_values['interlock_refused'])
+        probe.omega_pub.publish(Float64(data=5.0))
+        probe.wait_for(lambda: int(probe.sim_values['interlock_refused']) == refused + 1,
+                       'the omega command refused', TIMEOUT, (sim,))
+
+        os.kill(monitor.pid, signal.SIGCONT)
+        stopped = False
+        probe.wait_for(lambda: probe.sim_values.get('monitor_lost') == 'false',
+                       'the monitor back', TIMEOUT, both)
+        back = time.monotonic()
+        probe.wait_for(lambda: time.monotonic() - back >= 1.5, '1.5 s', TIMEOUT, both)
+        assert probe.sim_values['interlocked'] == 'true', probe.sim_values  # latched: no release
+        assert probe.safe[-1][1] is False  # the monitor took the latch over (or went STALE)
+        # (Resent if unanswered: a second reset answers 'was not latched', success too.)
+        response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both,
+                              idempotent=True)
+        assert response.success, response.message
+        probe.wait_for(lambda: probe.sim_values.get('interlocked') == 'false',
+                       "the sim released by the monitor's ~/reset", TIMEOUT, both)
+        assert probe.sim_values['monitor_lost_latch'] == 'false'
+        probe.wait_for(lambda: probe.safe[-1][1] is True, '~/safe true again', TIMEOUT, both)
+    finally:
+        if stopped:
+            os.kill(monitor.pid, signal.SIGCONT)
+        monitor.stop()
+        sim.stop()
+
+
+def test_a_monitor_without_the_lease_is_flagged_by_the_sim(probe, tmp_path):
+    """A monitor that offers no liveliness lease (interlock_lease 0) to a sim
+    that asks for one is an incompatible QoS: DDS never matches them, so the
+    sim would never hear its latch. The sim says so (WARN, naming the policy)."""
+    monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML,
+                      '-p', 'interlock_lease:=0.0')
+    sim = Process(tmp_path, 'sim', 'blade_osc.sim_node', '--params-file', RIG_YAML,
+                  '-p', 'start_paused:=true')
+    both = (monitor, sim)
+    try:
+        level, message = probe.wait_for(
+            lambda: 'incompatible' in probe.sim_status[1] and probe.sim_status,
+            'the sim to flag the monitor', STARTUP_TIMEOUT, both)
+        assert level == WARN and 'LIVELINESS' in message, message
+        assert probe.sim_values['monitor_lost'] == 'false'  # never heard, so never lost
+    finally:
+        monitor.stop()
+        sim.stop()
+
+
 def test_a_dead_sims_latch_report_is_not_taken_over(probe, tmp_path):
     """A monitor in interlock none keeps the sim's ~/interlocked report and
     takes the latch over when interlock turns brake, but only while a sim

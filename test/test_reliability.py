@@ -459,6 +459,10 @@ def test_sim_and_monitor_killed_and_restarted(probe, processes, tmp_path):
     t_kill = clock_s(probe)
     wait_until(lambda: clock_s(probe) >= t_kill + 1.0, '1 s of sim time without the monitor',
                TIMEOUT, sim2.assert_alive)
+    # Its liveliness lapsed after interlock_lease (1 s; its participant lives on in DDS
+    # for 20 s): the sim latched on the loss as well as on the monitor's own latch.
+    wait_until(lambda: sim_value('monitor_lost_latch') == 'true' and sim_value('monitor_lost')
+               == 'true', 'the sim latched on the lost monitor', TIMEOUT, sim2.assert_alive)
     # -- a restarted monitor takes over the latch the sim still obeys (the
     # sim's ~/interlocked), and releases it on its ~/reset; a late joiner is
     # served the current ~/safe
@@ -483,6 +487,7 @@ def test_sim_and_monitor_killed_and_restarted(probe, processes, tmp_path):
                "the sim released by the new monitor's ~/reset, and ~/safe true", TIMEOUT,
                monitor2.assert_alive)
     assert probe.last_status(FORECAST)[2]['interlock_latched'] == 'false'
+    assert (sim_value('monitor_lost'), sim_value('monitor_lost_latch')) == ('false', 'false')
     late: list[bool] = []
     probe.node.create_subscription(Bool, '/blade_monitor/safe',
                                    lambda m: late.append(m.data), latched_qos)
