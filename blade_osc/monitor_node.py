@@ -153,8 +153,9 @@ class MonitorSteps(Entities):
             except InvalidTopicNameException as error:
                 raise ConfigError(f'rig_interlock_topic = {topic!r}: {error}') from None
         # Remappable like any topic; the sim's ~/end_stop_hits.
-        own(self.create_subscription(UInt32, 'blade_sim/end_stop_hits', self._on_end_stop_hits,
-                                     latched))
+        own(self.create_subscription(
+            UInt32, 'blade_sim/end_stop_hits', self._on_end_stop_hits, latched,
+            event_callbacks=SubscriptionEventCallbacks(matched=self._on_end_stop_hits_matched)))
         own(self.create_service(Trigger, '~/reset', self._on_reset))
         if not getattr(self, '_parameter_callbacks_added', False):
             self.add_on_set_parameters_callback(self._check_parameters)
@@ -272,6 +273,10 @@ class MonitorSteps(Entities):
         if self.core.on_end_stop_hits(int(msg.data), trip=self.active):
             self._latched()
             self._evaluate(publish=True)
+
+    def _on_end_stop_hits_matched(self, status) -> None:
+        if status.current_count == 0:  # the sim is gone: count a new one's impacts from 0
+            self.core.on_end_stop_source_gone()
 
     def _latched(self) -> None:
         """The interlock just latched: brake, and say why."""

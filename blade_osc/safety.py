@@ -496,6 +496,14 @@ class SafetyMonitor:
             f'end stop hit: |x| reached L ({hits} impact(s) since the sim started; '
             f'{previous} before)')
 
+    def on_end_stop_source_gone(self) -> None:
+        """The sim that published the count is gone. A new one's impacts
+        happen while this monitor watches, so its first count is compared
+        with 0, not with the last count heard: a new sim that reached that
+        same count before it was heard would otherwise pass unseen."""
+        if self.end_stop_hits is not None:
+            self.end_stop_hits = 0
+
     def update_forecast(self) -> Forecast | None:
         """Re-run the forecast if the state or the command changed since the last."""
         config = self.config

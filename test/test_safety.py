@@ -447,6 +447,18 @@ def test_end_stop_hits_start_from_a_baseline_and_every_new_count_is_an_impact():
     inactive.on_end_stop_hits(0)
     assert not inactive.on_end_stop_hits(1, trip=False) and not inactive.interlock.latched
     assert not inactive.on_end_stop_hits(1) and inactive.end_stop_hits == 1
+    # The sim gone and a new one heard with the count the last one had: its own impacts.
+    replaced = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    replaced.on_end_stop_hits(3)
+    replaced.on_end_stop_source_gone()
+    assert replaced.on_end_stop_hits(3) and replaced.interlock.latched
+    quiet = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    quiet.on_end_stop_hits(3)
+    quiet.on_end_stop_source_gone()
+    assert not quiet.on_end_stop_hits(0) and not quiet.interlock.latched  # a new sim, no impact
+    unheard = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    unheard.on_end_stop_source_gone()  # nothing heard yet: the first count stays a baseline
+    assert not unheard.on_end_stop_hits(3) and not unheard.interlock.latched
     reporting = fed(SafetyMonitor(MonitorConfig(interlock='none')), 0.0)
     reporting.on_end_stop_hits(0)
     assert not reporting.on_end_stop_hits(1) and not reporting.interlock.latched
