@@ -91,7 +91,9 @@ def test_rig_refuses_an_existing_run_directory(tmp_path):
 
 def test_a_profile_run_is_drawn_without_the_scenarios_closed_form(tmp_path):
     """With --profile the player drives the shaft, so the scenario's brake law
-    is not what ran: its closed form is not drawn, and the summary names the profile."""
+    is not what ran: the figure is given no model to draw the closed form of
+    (figure_model None), and the run's label names the profile. The parsing
+    and the choice only: the drawing is test_plot's, the full run the test above."""
     from blade_osc import rig
     plain = rig.parse_args(['-o', str(tmp_path / 'a')])
     driven = rig.parse_args(['--profile', 'omega_steps', '--topic', 'omega_cmd',
