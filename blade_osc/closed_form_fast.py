@@ -7,6 +7,7 @@ closed_form(params, t, method='auto'), or closed_form_fast() for the estimate.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from fractions import Fraction
@@ -90,8 +91,10 @@ _GL_REACH = 1.5
 _GL_ACCURACY = 1e-15
 
 
+@functools.cache
 def _special():
-    # scipy.special is imported on first use, so the mpmath path pays nothing for it.
+    # scipy.special is imported on first use, so the mpmath path pays nothing for it (the
+    # module is kept: an import statement costs as much as a small ufunc call).
     from scipy import special
     return special
 
@@ -149,19 +152,21 @@ class _FastParams:
 
 
 # -- the even/odd Kummer pair, as functions of s = |tau| >= 0 (s-derivatives, W = 1) -----
+_KUMMER_B = np.array([[0.5], [1.5], [1.5], [2.5]])   # b of the four 1F1 in _kummer_direct
+
+
 def _kummer_direct(nu, s):
     """y1, y1', y2, y2' at s by scipy.special.hyp1f1."""
-    hyp1f1 = _special().hyp1f1
     z = s * s
     gauss = np.exp(-z / 2)
-    m1 = hyp1f1(-nu / 2, 0.5, z)
-    m2 = hyp1f1((1 - nu) / 2, 1.5, z)
-    m1_next = hyp1f1(1 - nu / 2, 1.5, z)
-    m2_next = hyp1f1((3 - nu) / 2, 2.5, z)
+    # M(-nu/2, 1/2, z), M((1 - nu)/2, 3/2, z) and both with a, b one higher: one call.
+    m1, m2, m1_next, m2_next = _special().hyp1f1(
+        np.array([[-nu / 2], [(1 - nu) / 2], [1 - nu / 2], [(3 - nu) / 2]]), _KUMMER_B, z)
+    s_gauss = s * gauss
     out = np.empty((4,) + np.shape(s))
     out[0] = gauss * m1
-    out[1] = s * gauss * (-2 * nu * m1_next - m1)
-    out[2] = s * gauss * m2
+    out[1] = s_gauss * (-2 * nu * m1_next - m1)
+    out[2] = s_gauss * m2
     out[3] = gauss * ((1 - z) * m2 + 2 * (1 - nu) / 3 * z * m2_next)
     return out
 
@@ -223,57 +228,63 @@ class _KummerCells:
         self.nu = nu
         self.lam = lam = 2 * nu + 1
         m = _TAYLOR_DEGREE
-        with np.errstate(all='ignore'):
-            grid = s_lo + (s_hi - s_lo) * _UNIT_GRID
-            self.grid = grid
-            kap = np.sqrt(np.abs(grid * grid - lam) + 2 * grid + 1) + 1
-            phase = np.cumsum(np.maximum(kap[1:], kap[:-1]) * (grid[1] - grid[0]))
-            cells = max(1, int(math.ceil(phase[-1] / (2 * _TAYLOR_REACH))))
-            self.edges = np.interp(np.arange(1, cells) * (phase[-1] / cells), phase, grid[1:])
-            bounds = np.concatenate(([s_lo], self.edges, [s_hi]))
-            centers = (bounds[:-1] + bounds[1:]) / 2
-            radius = (bounds[1:] - bounds[:-1]) / 2
+        grid = s_lo + (s_hi - s_lo) * _UNIT_GRID
+        self.grid = grid
+        kap = np.sqrt(np.abs(grid * grid - lam) + 2 * grid + 1) + 1
+        phase = (np.maximum(kap[1:], kap[:-1]) * (grid[1] - grid[0])).cumsum()
+        cells = max(1, int(math.ceil(phase[-1] / (2 * _TAYLOR_REACH))))
+        bounds = np.empty(cells + 1)
+        bounds[0], bounds[-1] = s_lo, s_hi
+        bounds[1:-1] = np.interp(np.arange(1, cells) * (phase[-1] / cells), phase, grid[1:])
+        self.edges = bounds[1:-1]
+        centers = (bounds[:-1] + bounds[1:]) / 2
+        radius = (bounds[1:] - bounds[:-1]) / 2
 
-            u0 = _kummer_direct(nu, centers)
-            q0 = centers * centers - lam
-            k_a = np.sqrt(np.abs(q0) + 1)
-            # c_k = y(s_a) alpha_k + y'(s_a) beta_k, alpha_k and beta_k polynomials in
-            # (q0, q1 = 2 s_a) with positive coefficients; with |q0| and start (1, k_a)
-            # they give the majorant series.
-            ab = _taylor_polynomials(np.concatenate((q0, np.abs(q0))),
-                                     np.concatenate((centers, centers)) * 2)
-            coef = u0.T.reshape(cells, 2, 2) @ ab[:cells]   # (cells, function, k)
-            major = ((ab[cells:, 0] + k_a[:, None] * ab[cells:, 1])
-                     * radius[:, None] ** _POWERS[:m + 2])
-            G, Gp = (major[:, :m + 1] @ _SUMS[m]).T
-            inv_r = 1 / np.where(radius > 0, radius, np.inf)
-            Gp = np.where(radius > 0, Gp * inv_r, k_a)
-            tail = 2 * major[:, m + 1]
-            tail_p = (m + 1) * tail * inv_r
-            env = np.maximum(np.hypot(u0[0], u0[1] / k_a), np.hypot(u0[2], u0[3] / k_a))
-            trusted = ((bounds[1:] ** 2 <= _KUMMER_ZMAX) & (_KUMMER_NU[0] <= nu <= _KUMMER_NU[1])
-                       & np.isfinite(env) & np.isfinite(G) & (tail <= 1e-14 * G))
-            # Truncation, and rounding of the sum and of the coefficients (an estimate:
-            # 4 eps of the sum of |terms|, which the majorant bounds).
-            env = np.where(trusted, env, np.inf)
-            self.err_v = env * (4 * _EPS * G + tail)
-            self.err_d = env * (4 * _EPS * Gp + tail_p)
-            w_terms = np.abs(u0[0] * u0[3]) + np.abs(u0[1] * u0[2])
-            self.defect = np.where(trusted, np.abs(u0[0] * u0[3] - u0[1] * u0[2] - 1)
-                                   + 4 * _EPS * w_terms, np.inf)
-            self.centers = centers
-            # Columns y1, y1', y2, y2' (the derivative series shifted down by one).
-            table = np.zeros((cells, m + 1, 4))
-            table[:, :, 0::2] = coef[:, :, :m + 1].transpose(0, 2, 1)
-            table[:, :m, 1::2] = (coef[:, :, 1:m + 1] * _POWERS[1:m + 1]).transpose(0, 2, 1)
-            self.table = table
-            self.errs = np.empty((2, cells))
-            self.errs[0] = self.err_v
-            self.errs[1] = self.err_d
-            self._B = None
+        u0 = _kummer_direct(nu, centers)
+        q0 = centers * centers - lam
+        abs_q0 = np.abs(q0)
+        k_a = np.sqrt(abs_q0 + 1)
+        # c_k = y(s_a) alpha_k + y'(s_a) beta_k, alpha_k and beta_k polynomials in
+        # (q0, q1 = 2 s_a) with positive coefficients; with |q0| and start (1, k_a)
+        # they give the majorant series.
+        q1 = centers * 2
+        ab = _taylor_polynomials(np.concatenate((q0, abs_q0)), np.concatenate((q1, q1)))
+        coef = u0.T.reshape(cells, 2, 2) @ ab[:cells]   # (cells, function, k)
+        major = ((ab[cells:, 0] + k_a[:, None] * ab[cells:, 1])
+                 * radius[:, None] ** _POWERS[:m + 2])
+        G, Gp = (major[:, :m + 1] @ _SUMS[m]).T
+        positive = radius > 0
+        inv_r = 1 / np.where(positive, radius, np.inf)
+        Gp = np.where(positive, Gp * inv_r, k_a)
+        tail = 2 * major[:, m + 1]
+        tail_p = (m + 1) * tail * inv_r
+        env = np.maximum(np.hypot(u0[0], u0[1] / k_a), np.hypot(u0[2], u0[3] / k_a))
+        trusted = ((bounds[1:] ** 2 <= _KUMMER_ZMAX) & np.isfinite(env) & np.isfinite(G)
+                   & (tail <= 1e-14 * G))
+        if not _KUMMER_NU[0] <= nu <= _KUMMER_NU[1]:
+            trusted[:] = False
+        y1_y2p, y1p_y2 = u0[0] * u0[3], u0[1] * u0[2]
+        w_terms = np.abs(y1_y2p) + np.abs(y1p_y2)
+        defect = np.abs(y1_y2p - y1p_y2 - 1) + 4 * _EPS * w_terms
+        if not trusted.all():   # no bounds (inf) in the cells not trusted
+            env[~trusted] = np.inf
+            defect[~trusted] = np.inf
+        self.defect = defect
+        # Truncation, and rounding of the sum and of the coefficients (an estimate:
+        # 4 eps of the sum of |terms|, which the majorant bounds). Rows: value, derivative.
+        self.errs = errs = np.empty((2, cells))
+        np.multiply(env, 4 * _EPS * G + tail, out=errs[0])
+        np.multiply(env, 4 * _EPS * Gp + tail_p, out=errs[1])
+        self.centers = centers
+        # Columns y1, y1', y2, y2' (the derivative series shifted down by one).
+        table = np.zeros((cells, m + 1, 4))
+        table[:, :, 0::2] = coef[:, :, :m + 1].transpose(0, 2, 1)
+        table[:, :m, 1::2] = (coef[:, :, 1:m + 1] * _POWERS[1:m + 1]).transpose(0, 2, 1)
+        self.table = table
+        self._B = None
 
     def cell_of(self, s):
-        return np.searchsorted(self.edges, s, side='right')
+        return self.edges.searchsorted(s, side='right')
 
     def gronwall(self, s):
         """B(s) with exp(|B(s) - B(e)|/2) bounding the growth of the energy norm
@@ -293,13 +304,15 @@ class _KummerCells:
         """u (4, n) = y1, y1', y2, y2' at s from the cells `owner`; e (2, n) the value and
         derivative error bounds of the series."""
         m = _TAYLOR_DEGREE
-        h = s - self.centers[owner]
-        powers = np.empty((s.size, m + 1))
-        powers[:, 0] = 1.0
-        powers[:, 1:] = h[:, None]
-        np.cumprod(powers, axis=1, out=powers)
-        u = np.matmul(powers[:, None, :], self.table[owner])[:, 0, :].T
-        return u, self.errs[:, owner]
+        h = s - self.centers.take(owner)
+        # h^k as running products (the same products as a cumprod along k; this layout
+        # accumulates faster), one row of powers per point for the matmul.
+        powers = np.empty((m + 1, s.size))
+        powers[0] = 1.0
+        powers[1:] = h
+        np.multiply.accumulate(powers, axis=0, out=powers)
+        u = np.matmul(powers.T[:, None, :], self.table.take(owner, axis=0))[:, 0, :].T
+        return u, self.errs.take(owner, axis=1)
 
 
 def _weber_uv(nu, s):
@@ -371,13 +384,18 @@ class _WeberFast:
         self.sigma = 1.0 if fp.alpha > 0 else -1.0   # sign of tau (and of ds/dt)
         self.s0 = fp.omega0 / fp.r
 
-    def s_of(self, t):
-        return np.abs(self.fp.omega0 + self.fp.alpha * t) / self.fp.r
+    def omega_of(self, t):
+        """|omega(t)|."""
+        return np.abs(self.fp.omega0 + self.fp.alpha * t)
 
-    def _phase(self, t):
-        """A bound on the phase accumulated over [0, t], for the rounding estimate."""
+    def s_of(self, t):
+        return self.omega_of(t) / self.fp.r
+
+    def _phase(self, t, omega_t):
+        """A bound on the phase accumulated over [0, t], for the rounding estimate
+        (omega_t = |omega(t)|)."""
         fp = self.fp
-        omega_max = np.maximum(abs(fp.omega0), np.abs(fp.omega0 + fp.alpha * t))
+        omega_max = np.maximum(abs(fp.omega0), omega_t)
         return t * (np.sqrt(abs(fp.kappa) + omega_max ** 2) + fp.r)
 
     def evaluate(self, t, basis='kummer'):
@@ -386,13 +404,15 @@ class _WeberFast:
             return self._evaluate_uv(t)
         fp = self.fp
         A, r, sigma = fp.A, fp.r, self.sigma
-        s = self.s_of(t)
+        omega_t = self.omega_of(t)
+        s = omega_t / r
         n = s.size
-        s_all = np.append(s, self.s0)
-        cells = _KummerCells(fp.nu, float(np.min(s_all)), float(np.max(s_all)))
+        s0 = self.s0
+        cells = _KummerCells(fp.nu, float(min(s.min(), s0)), float(max(s.max(), s0)))
         edges = cells.edges
-        t_edges = np.clip((r * edges - fp.omega0) / fp.alpha, 0.0, t[-1])
-        by_time = np.argsort(t_edges, kind='stable')
+        # (np.clip without its Python-level overhead)
+        t_edges = np.minimum(np.maximum((r * edges - fp.omega0) / fp.alpha, 0.0), t[-1])
+        by_time = t_edges.argsort(kind='stable')
         forced = fp.f != 0
         if forced:
             nodes = self._nodes(np.concatenate((t, t_edges)))
@@ -400,120 +420,134 @@ class _WeberFast:
         else:
             s_nodes = np.zeros(0)
         ne = edges.size
-        where = np.concatenate(([self.s0], s, s_nodes, edges, edges))
-        owner = np.concatenate((cells.cell_of(np.concatenate(([self.s0], s, s_nodes))),
-                                np.arange(ne), np.arange(1, ne + 1)))
-        with np.errstate(all='ignore'):
-            u_all, e2 = cells.evaluate(where, owner)
-            a = owner[0]
-            a1, a1p, a2, a2p = u_all[:, 0].tolist()
-            ev0, ed0 = e2[:, 0].tolist()
-            u = u_all[:, 1:n + 1]
-            e = e2[:, 1:n + 1]
-            au = np.abs(u)
-            Y0 = fp.x0
-            Y0p = sigma * (fp.v0 + A * fp.x0 / 2) / r
-            X0, X0p = abs(Y0), abs(Y0p)
-            # Homogeneous part in cell a's basis (W = 1): Y = k1 y1 + k2 y2; magnitudes
-            # of the terms, and the first-order effect of the series' errors at s and s0.
-            k1, k2 = Y0 * a2p - Y0p * a2, Y0p * a1 - Y0 * a1p
-            m1 = X0 * abs(a2p) + X0p * abs(a2)
-            m2 = X0 * abs(a1p) + X0p * abs(a1)
-            c1 = X0 * (abs(a2p) + abs(a1p)) + X0p * (abs(a1) + abs(a2))
-            c2 = X0 * ed0 + X0p * ev0
-            defect = float(cells.defect[a])
-            Y, Yp = np.array([[k1, 0, k2, 0], [0, k1, 0, k2]]) @ u
-            mY, mYp = np.array([[m1, 0, m2, 0], [0, m1, 0, m2]]) @ au
-            eY, eYp = (e * c1 + np.array([[c2, 0, c2, 0], [0, c2, 0, c2]]) @ au
-                       + defect * np.abs(np.stack((Y, Yp))))
-            decay = np.exp(-A * t / 2)
-            x = decay * Y
-            v = decay * (sigma * r * Yp - A / 2 * Y)
-            err_x = decay * eY
-            err_v = decay * (r * eYp + A / 2 * eY)
-            mag_x = decay * mY
-            mag_v = decay * (r * mYp + A / 2 * mY)
-            K_edges = np.exp(-A * t_edges / 2)[None, :] * np.array([[k1], [k2]])
-            if forced:
-                nodes_slice = slice(n + 1, n + 1 + s_nodes.size)
-                xp, vp, exp_, evp, mxp, mvp, j_edges = self._forced(
-                    u, au, e, nodes, u_all[:, nodes_slice], e2[0, nodes_slice],
-                    cells.defect[owner[nodes_slice]], n)
-                x, v = x + xp, v + vp
-                err_x, err_v = err_x + exp_, err_v + evp
-                mag_x, mag_v = mag_x + mxp, mag_v + mvp
-                g = fp.f / (sigma * r)
-                K_edges = K_edges + g * np.stack([-j_edges[1], j_edges[0]])
-            if ne:
-                left = slice(where.size - 2 * ne, where.size - ne)
-                right = slice(where.size - ne, where.size)
-                mis, mis_p = self._mismatch(cells, t, s, au, t_edges, by_time, u_all[:, left],
-                                            u_all[:, right], e2[:, left], K_edges)
-                err_x = err_x + mis
-                err_v = err_v + r * mis_p + A / 2 * mis
-            size = np.maximum(np.abs(x), np.abs(v) / fp.rate)
-            param = 16 * _EPS * (1 + self._phase(t) + A * t) * size
-            err_x = err_x + param + 4 * _EPS * mag_x + 2 * _EPS * np.abs(x)
-            err_v = err_v + fp.rate * param + 4 * _EPS * mag_v + 2 * _EPS * np.abs(v)
+        # s0, the outputs and the nodes in the cells holding them; each edge in both its
+        # cells.
+        where = np.concatenate(([s0], s, s_nodes, edges, edges))
+        owner = np.concatenate((cells.cell_of(where[:where.size - 2 * ne]), np.arange(ne),
+                                np.arange(1, ne + 1)))
+        u_all, e2 = cells.evaluate(where, owner)
+        a = owner[0]
+        a1, a1p, a2, a2p = u_all[:, 0].tolist()
+        ev0, ed0 = e2[:, 0].tolist()
+        u = u_all[:, 1:n + 1]
+        e = e2[:, 1:n + 1]
+        au = np.abs(u)
+        Y0 = fp.x0
+        Y0p = sigma * (fp.v0 + A * fp.x0 / 2) / r
+        X0, X0p = abs(Y0), abs(Y0p)
+        # Homogeneous part in cell a's basis (W = 1): Y = k1 y1 + k2 y2; magnitudes
+        # of the terms, and the first-order effect of the series' errors at s and s0.
+        k1, k2 = Y0 * a2p - Y0p * a2, Y0p * a1 - Y0 * a1p
+        m1 = X0 * abs(a2p) + X0p * abs(a2)
+        m2 = X0 * abs(a1p) + X0p * abs(a1)
+        c1 = X0 * (abs(a2p) + abs(a1p)) + X0p * (abs(a1) + abs(a2))
+        c2 = X0 * ed0 + X0p * ev0
+        defect = float(cells.defect[a])
+        # (Row by row below: on these short arrays a broadcasting or strided 2-D operation
+        # costs two or three contiguous 1-D ones.)
+        Y_Yp = np.array([[k1, 0, k2, 0], [0, k1, 0, k2]]) @ u
+        Y, Yp = Y_Yp
+        # The magnitudes and the s0 error terms, both from |u|: one product.
+        from_au = np.array([[m1, 0, m2, 0], [0, m1, 0, m2],
+                            [c2, 0, c2, 0], [0, c2, 0, c2]]) @ au
+        mY, mYp = from_au[:2]
+        eY, eYp = e * c1 + from_au[2:] + defect * np.abs(Y_Yp)
+        log_decay = -A * t / 2
+        decay = np.exp(log_decay)
+        x = decay * Y
+        v = decay * (sigma * r * Yp - A / 2 * Y)
+        err_x = decay * eY
+        err_v = decay * (r * eYp + A / 2 * eY)
+        mag_x = decay * mY
+        mag_v = decay * (r * mYp + A / 2 * mY)
+        # The solution's coefficients at the edges, one row per basis row y1, y1', y2, y2'.
+        K_edges = np.exp(-A * t_edges / 2) * np.array([[k1], [k1], [k2], [k2]])
+        if forced:
+            nodes_slice = slice(n + 1, n + 1 + s_nodes.size)
+            xp, vp, exp_, evp, mxp, mvp, j_edges = self._forced(
+                u, au, e, nodes, u_all[:, nodes_slice], e2[0, nodes_slice],
+                cells.defect[owner[nodes_slice]], n)
+            x, v = x + xp, v + vp
+            err_x, err_v = err_x + exp_, err_v + evp
+            mag_x, mag_v = mag_x + mxp, mag_v + mvp
+            g = fp.f / (sigma * r)
+            K_edges = K_edges + (g * np.stack([-j_edges[1], j_edges[0]]))[[0, 0, 1, 1]]
+        if ne:
+            left = slice(where.size - 2 * ne, where.size - ne)
+            right = slice(where.size - ne, where.size)
+            mis, mis_p = self._mismatch(cells, t, log_decay, s, au, t_edges, by_time,
+                                        u_all[:, left], u_all[:, right], e2[:, left], K_edges)
+            err_x = err_x + mis
+            err_v = err_v + r * mis_p + A / 2 * mis
+        ax, av = np.abs(x), np.abs(v)
+        size = np.maximum(ax, av / fp.rate)
+        param = 16 * _EPS * (1 + self._phase(t, omega_t) + A * t) * size
+        err_x = err_x + param + 4 * _EPS * mag_x + 2 * _EPS * ax
+        err_v = err_v + fp.rate * param + 4 * _EPS * mag_v + 2 * _EPS * av
         return x, v, err_x, err_v
 
-    def _mismatch(self, cells, t, s, au, t_edges, by_time, uL, uR, eL, K):
+    def _mismatch(self, cells, t, log_decay, s, au, t_edges, by_time, uL, uR, eL, K):
         """Bounds on the error that the cell-to-cell mismatches cause at the output times:
         (on Y and on dY/ds, in x units). Each mismatch is an error solution from its edge
         on; it is carried to the outputs with the computed basis where that is well
         conditioned at the edge (oscillatory region), with the Gronwall bound elsewhere.
-        au: |y1|, |y1'|, |y2|, |y2'| at the outputs."""
+        au: |y1|, |y1'|, |y2|, |y2'| at the outputs; log_decay: -A t/2 there. K: the
+        solution's coefficients K1, K1, K2, K2 at the edges (one per row of uL, uR)."""
         A = self.fp.A
         dF = uR - uL
-        aF = np.abs(uR) + np.abs(uL)
-        absK = np.abs(K[0]) + np.abs(K[1])
-        # Measured mismatch, plus rounding of the differences and the series' error on
-        # both sides of the edge.
-        aY = np.abs(dF[0] * K[0] + dF[2] * K[1]) + (2 * eL[0] + _EPS * (aF[0] + aF[2])) * absK
-        aYp = np.abs(dF[1] * K[0] + dF[3] * K[1]) + (2 * eL[1] + _EPS * (aF[1] + aF[3])) * absK
         aL = np.abs(uL)
+        aF = np.abs(uR) + aL
+        aK = np.abs(K)
+        absK = aK[:2] + aK[2:]   # |K1| + |K2|, twice
+        # Measured mismatch, plus rounding of the differences and the series' error on
+        # both sides of the edge; rows: on Y ((y1, y1') K1 + (y2, y2') K2) and on Y'.
+        dFK = dF * K
+        aY, aYp = (np.abs(dFK[:2] + dFK[2:])
+                   + (2 * eL + _EPS * (aF[:2] + aF[2:])) * absK)
         k_e = _scale(cells.edges, cells.lam)
         basis = np.hypot(aL[0], aL[1] / k_e) * np.hypot(aL[2], aL[3] / k_e) * k_e <= 10.0
-        # Basis route: coefficients |adj F(e)| |dZ| (W = 1), then |F(s)| at the outputs.
-        w = np.stack([aL[3] * aY + aL[2] * aYp, aL[1] * aY + aL[0] * aYp])
-        gronwall = not np.all(basis)
+        # Basis route: coefficients |adj F(e)| |dZ| (W = 1), then |F(s)| at the outputs;
+        # rows |y2'| aY + |y2| aY' and |y1'| aY + |y1| aY'.
+        w = aL[3::-2] * aY + aL[2::-2] * aYp
+        gronwall = not basis.all()
         if gronwall:
             N = np.hypot(aY, aYp / k_e)
             w = np.concatenate((w * basis, (N * ~basis)[None, :]))
-        with np.errstate(divide='ignore', invalid='ignore'):
-            logs = np.log(w) + A * t_edges / 2
-            if gronwall:
-                logs[2] -= self.sigma * cells.gronwall(cells.edges) / 2
-            logs = np.where(np.isnan(logs), np.inf, logs)
-            cum = np.logaddexp.accumulate(logs[:, by_time], axis=1)
-            count = np.searchsorted(t_edges[by_time], t, side='right')
-            total = np.where(count > 0, cum[:, np.maximum(count - 1, 0)], -np.inf)
-            W = np.exp(total - A * t / 2)
-            err_Y = au[0] * W[0] + au[2] * W[1]
-            err_Yp = au[1] * W[0] + au[3] * W[1]
-            if gronwall:
-                NG = W[2] * np.exp(self.sigma * cells.gronwall(s) / 2)
-                err_Y = err_Y + NG
-                err_Yp = err_Yp + _scale(s, cells.lam) * NG
+        logs = np.log(w) + A * t_edges / 2
+        if gronwall:
+            logs[2] -= self.sigma * cells.gronwall(cells.edges) / 2
+        logs[np.isnan(logs)] = np.inf
+        # Running log-sums over the edges in time order, after a column -inf for the
+        # outputs that no edge precedes; count = the edges before each output.
+        cum = np.empty((logs.shape[0], by_time.size + 1))
+        cum[:, 0] = -np.inf
+        np.logaddexp.accumulate(logs.take(by_time, axis=1), axis=1, out=cum[:, 1:])
+        count = t_edges.take(by_time).searchsorted(t, side='right')
+        W = np.exp(cum.take(count, axis=1) + log_decay)
+        err_Y = au[0] * W[0] + au[2] * W[1]
+        err_Yp = au[1] * W[0] + au[3] * W[1]
+        if gronwall:
+            NG = W[2] * np.exp(self.sigma * cells.gronwall(s) / 2)
+            err_Y = err_Y + NG
+            err_Yp = err_Yp + _scale(s, cells.lam) * NG
         return err_Y, err_Yp
 
     def _evaluate_uv(self, t):
         fp = self.fp
         A, r, sigma = fp.A, fp.r, self.sigma
-        s = self.s_of(t)
-        u_all, e_all = _weber_uv(fp.nu, np.append(s, self.s0))
+        omega_t = self.omega_of(t)
+        u_all, e_all = _weber_uv(fp.nu, np.append(omega_t / r, self.s0))
         Y0 = fp.x0
         Y0p = sigma * (fp.v0 + A * fp.x0 / 2) / r
-        with np.errstate(all='ignore'):
-            Y, Yp, eY, eYp, mY, mYp = _propagate(u_all[:, :-1], e_all[:, :-1], u_all[:, -1],
-                                                 e_all[:, -1], _WEBER_WRONSKIAN, Y0, Y0p)
-            decay = np.exp(-A * t / 2)
-            x = decay * Y
-            v = decay * (sigma * r * Yp - A / 2 * Y)
-            size = np.maximum(np.abs(x), np.abs(v) / fp.rate)
-            param = 16 * _EPS * (1 + self._phase(t) + A * t) * size
-            err_x = decay * eY + param + 2 * _EPS * np.abs(x)
-            err_v = decay * (r * eYp + A / 2 * eY) + fp.rate * param + 2 * _EPS * np.abs(v)
+        Y, Yp, eY, eYp, mY, mYp = _propagate(u_all[:, :-1], e_all[:, :-1], u_all[:, -1],
+                                             e_all[:, -1], _WEBER_WRONSKIAN, Y0, Y0p)
+        decay = np.exp(-A * t / 2)
+        x = decay * Y
+        v = decay * (sigma * r * Yp - A / 2 * Y)
+        size = np.maximum(np.abs(x), np.abs(v) / fp.rate)
+        param = 16 * _EPS * (1 + self._phase(t, omega_t) + A * t) * size
+        err_x = decay * eY + param + 2 * _EPS * np.abs(x)
+        err_v = decay * (r * eYp + A / 2 * eY) + fp.rate * param + 2 * _EPS * np.abs(v)
         return x, v, err_x, err_v
 
     # -- forcing: J~_i(t) = integral over [0, t] of e^{-A (t - t')/2} u_i(s(t')) dt' -----
@@ -620,60 +654,59 @@ def _constant_fast(fp: _FastParams, u, x_s, v_s, ex_s=0.0, ev_s=0.0):
                 np.full(shape, ev_s + 2 * _EPS * abs(v_s)))
     A, K, om2, f = fp.A, fp.K, fp.omega_sq, fp.f
     exprel = _special().exprel
-    with np.errstate(all='ignore'):
-        if om2 > 0:
-            w = math.sqrt(om2)
-            decay = np.exp(-A * u / 2)
-            EC = decay * np.cos(w * u)
-            ES = decay * np.sin(w * u) / w
-            lam_plus = None
-        else:
-            w = math.sqrt(-om2)
-            lam_plus = -K / (A / 2 + w) if A / 2 + w > 0 else 0.0
-            grow = np.exp(lam_plus * u)
-            EC = grow * (1 + np.exp(-2 * w * u)) / 2
-            ES = grow * u * exprel(-2 * w * u)
-        lam_max = A / 2 + w
-        half = A / 2
-        # x = x_s x1 + v_s x2 with x1 = EC + (A/2) ES, x2 = ES (solutions from (1, 0) and
-        # (0, 1)); x' = x_s x1' + v_s x2' with x1' = -K ES, x2' = EC - (A/2) ES.
-        x = x_s * EC + (x_s * half + v_s) * ES
-        v = v_s * EC - (x_s * K + v_s * half) * ES
-        aEC, aES = np.abs(EC), np.abs(ES)
-        ax, av = abs(x_s), abs(v_s)
-        # Rounding (8 eps of the terms) and the start state's errors, carried by x1, x2.
-        err_x = ((8 * _EPS * ax + ex_s) * aEC
-                 + (8 * _EPS * (ax * half + av) + ex_s * half + ev_s) * aES)
-        err_v = (8 * _EPS * av + ev_s) * aEC + (8 * _EPS * (ax * abs(K) + av * half)
-                                                + ex_s * abs(K) + ev_s * half) * aES
-        if f != 0:
-            phi = np.empty_like(u)
-            phi_mag = np.empty_like(u)
-            small = lam_max * u <= 2
-            phi[small], phi_mag[small] = _step_series(A, K, u[small])
-            rest = ~small
-            if lam_plus is not None and w > 0:
-                # Divided difference of e^{lambda u} at (0, lambda+, lambda-).
-                split = rest & (w * u >= 0.5)
-                lam_minus = -A / 2 - w
-                ub = u[split]
-                e_plus, e_minus = exprel(lam_plus * ub), exprel(lam_minus * ub)
-                phi[split] = ub * (e_plus - e_minus) / (2 * w)
-                phi_mag[split] = ub * (np.abs(e_plus) + np.abs(e_minus)) / (2 * w)
-                rest = rest & ~split
-            # The rest has K != 0 (K = 0 gives w = A/2: the series or the split above).
-            x1 = EC[rest] + half * ES[rest]
-            phi[rest] = (1 - x1) / K
-            phi_mag[rest] = (1 + np.abs(x1)) / abs(K)
-            x = x + f * phi
-            v = v + f * ES
-            err_x = err_x + 8 * _EPS * abs(f) * phi_mag
-            err_v = err_v + 8 * _EPS * abs(f) * aES
-        ax, av = np.abs(x), np.abs(v)
-        # Rounding of the parameters: eps times the phase and decay accumulated over u.
-        param = 16 * _EPS * (1 + (lam_max + w) * u) * np.maximum(ax, av / fp.rate)
-        err_x = err_x + param + 2 * _EPS * ax
-        err_v = err_v + fp.rate * param + 2 * _EPS * av
+    if om2 > 0:
+        w = math.sqrt(om2)
+        decay = np.exp(-A * u / 2)
+        EC = decay * np.cos(w * u)
+        ES = decay * np.sin(w * u) / w
+        lam_plus = None
+    else:
+        w = math.sqrt(-om2)
+        lam_plus = -K / (A / 2 + w) if A / 2 + w > 0 else 0.0
+        grow = np.exp(lam_plus * u)
+        EC = grow * (1 + np.exp(-2 * w * u)) / 2
+        ES = grow * u * exprel(-2 * w * u)
+    lam_max = A / 2 + w
+    half = A / 2
+    # x = x_s x1 + v_s x2 with x1 = EC + (A/2) ES, x2 = ES (solutions from (1, 0) and
+    # (0, 1)); x' = x_s x1' + v_s x2' with x1' = -K ES, x2' = EC - (A/2) ES.
+    x = x_s * EC + (x_s * half + v_s) * ES
+    v = v_s * EC - (x_s * K + v_s * half) * ES
+    aEC, aES = np.abs(EC), np.abs(ES)
+    ax, av = abs(x_s), abs(v_s)
+    # Rounding (8 eps of the terms) and the start state's errors, carried by x1, x2.
+    err_x = ((8 * _EPS * ax + ex_s) * aEC
+             + (8 * _EPS * (ax * half + av) + ex_s * half + ev_s) * aES)
+    err_v = (8 * _EPS * av + ev_s) * aEC + (8 * _EPS * (ax * abs(K) + av * half)
+                                            + ex_s * abs(K) + ev_s * half) * aES
+    if f != 0:
+        phi = np.empty_like(u)
+        phi_mag = np.empty_like(u)
+        small = lam_max * u <= 2
+        phi[small], phi_mag[small] = _step_series(A, K, u[small])
+        rest = ~small
+        if lam_plus is not None and w > 0:
+            # Divided difference of e^{lambda u} at (0, lambda+, lambda-).
+            split = rest & (w * u >= 0.5)
+            lam_minus = -A / 2 - w
+            ub = u[split]
+            e_plus, e_minus = exprel(lam_plus * ub), exprel(lam_minus * ub)
+            phi[split] = ub * (e_plus - e_minus) / (2 * w)
+            phi_mag[split] = ub * (np.abs(e_plus) + np.abs(e_minus)) / (2 * w)
+            rest = rest & ~split
+        # The rest has K != 0 (K = 0 gives w = A/2: the series or the split above).
+        x1 = EC[rest] + half * ES[rest]
+        phi[rest] = (1 - x1) / K
+        phi_mag[rest] = (1 + np.abs(x1)) / abs(K)
+        x = x + f * phi
+        v = v + f * ES
+        err_x = err_x + 8 * _EPS * abs(f) * phi_mag
+        err_v = err_v + 8 * _EPS * abs(f) * aES
+    ax, av = np.abs(x), np.abs(v)
+    # Rounding of the parameters: eps times the phase and decay accumulated over u.
+    param = 16 * _EPS * (1 + (lam_max + w) * u) * np.maximum(ax, av / fp.rate)
+    err_x = err_x + param + 2 * _EPS * ax
+    err_v = err_v + fp.rate * param + 2 * _EPS * av
     return x, v, err_x, err_v
 
 
@@ -710,40 +743,34 @@ def closed_form_fast(params: RigParams, t, *, fallback: bool = True,
     params.require_paper_model('the closed form')  # the richer model has none
     times = np.asarray(t, dtype=float)
     flat = times.ravel()
-    if not (np.all(np.isfinite(flat)) and np.all(flat >= 0)):
-        raise ValueError('times must be finite and >= 0 s')
     n = flat.size
-    ordered = n < 2 or bool(np.all(flat[1:] >= flat[:-1]))
+    ordered = n < 2 or bool((flat[1:] >= flat[:-1]).all())
+    if n:
+        # Sorted times (no nan among them, unless n = 1) have their extremes at the ends;
+        # otherwise min and max tell (nan if any time is).
+        lo, hi = (flat[0], flat[-1]) if ordered else (flat.min(), flat.max())
+        if not (lo >= 0 and hi < math.inf):
+            raise ValueError('times must be finite and >= 0 s')
     order = None if ordered else np.argsort(flat, kind='stable')
     ts = flat if ordered else flat[order]
     fp = _FastParams(params)
-    if n == 0 or (not fp.constant_only and not _KUMMER_NU[0] <= fp.nu <= _KUMMER_NU[1]):
-        # Nothing to do, or outside the fast path's domain: every point to mpmath.
-        x, v = np.full(n, np.nan), np.full(n, np.nan)
-        estimate = np.full(n, np.inf)
-    elif fp.constant_only:
-        x, v, ex, ev = _constant_fast(fp, ts, fp.x0, fp.v0)
-        estimate = _relative(fp, x, v, ex, ev)
-    else:
-        weber = _WeberFast(fp)
-        stop = fp.t_stop
-        before = n if stop is None else int(np.searchsorted(ts, stop, side='left'))
-        t_weber = ts[:before] if before == n else np.append(ts[:before], stop)
-        x, v, ex, ev = weber.evaluate(t_weber)
-        estimate = _relative(fp, x, v, ex, ev)
-        if fp.f == 0 and not np.all(estimate <= rtol):
-            _rescue_with_uv(weber, t_weber, x, v, ex, ev, rtol)
+    # One errstate for the whole double-precision evaluation (the private functions it
+    # calls rely on it, rather than set their own): inf and nan are expected there and
+    # handled.
+    with np.errstate(all='ignore'):
+        if n == 0 or (not fp.constant_only and not _KUMMER_NU[0] <= fp.nu <= _KUMMER_NU[1]):
+            # Nothing to do, or outside the fast path's domain: every point to mpmath.
+            x, v = np.full(n, np.nan), np.full(n, np.nan)
+            estimate = np.full(n, np.inf)
+        elif fp.constant_only:
+            x, v, ex, ev = _constant_fast(fp, ts, fp.x0, fp.v0)
             estimate = _relative(fp, x, v, ex, ev)
-        if before < n:   # the stop state (the last Weber value) starts omega = 0
-            xc, vc, exc, evc = _constant_fast(fp, ts[before:] - stop, x[-1], v[-1], ex[-1],
-                                              ev[-1])
-            x = np.concatenate((x[:before], xc))
-            v = np.concatenate((v[:before], vc))
-            estimate = np.concatenate((estimate[:before], _relative(fp, xc, vc, exc, evc)))
+        else:
+            x, v, estimate = _braked_fast(fp, ts, rtol)
     fell_back = np.zeros(n, dtype=bool)
     if fallback:
         bad = ~(estimate <= rtol)
-        if np.any(bad):
+        if bad.any():
             states = ClosedFormSolution(params).states(ts[bad].tolist())
             x[bad] = [float(state[0]) for state in states]
             v[bad] = [float(state[1]) for state in states]
@@ -758,12 +785,57 @@ def closed_form_fast(params: RigParams, t, *, fallback: bool = True,
                           fell_back.reshape(shape), rtol)
 
 
+def _braked_fast(fp, ts, rtol):
+    """x, x', estimate at the sorted times ts (alpha != 0): the Weber segment up to the
+    stop, the constant-omega segment after it."""
+    weber = _WeberFast(fp)
+    n = ts.size
+    stop = fp.t_stop
+    before = n if stop is None else int(ts.searchsorted(stop))
+    # The Weber segment's last point is the stop (an output time, or appended).
+    if before == n:
+        t_weber = ts
+    elif ts[before] == stop:
+        t_weber = ts[:before + 1]
+    else:
+        t_weber = np.append(ts[:before], stop)
+    x, v, ex, ev = weber.evaluate(t_weber)
+    # If the only time from the stop on is the stop itself (then the last Weber point),
+    # the constant segment is empty: _constant_fast (u = 0) would return the stop state
+    # with 2 eps of rounding added, which estimate_now adds instead. The rescue sees the
+    # Weber errors without it, as before (a point that this rounding alone uncertifies,
+    # it leaves alone).
+    stop_only = before == n - 1 and ts[-1] == stop
+
+    def estimate_now():
+        if not stop_only:
+            return _relative(fp, x, v, ex, ev)
+        ex_out, ev_out = ex.copy(), ev.copy()
+        ex_out[-1] += 2 * _EPS * abs(x[-1])
+        ev_out[-1] += 2 * _EPS * abs(v[-1])
+        return _relative(fp, x, v, ex_out, ev_out)
+
+    estimate = estimate_now()
+    if fp.f == 0 and not (estimate <= rtol).all():
+        _rescue_with_uv(weber, t_weber, x, v, ex, ev, rtol)
+        estimate = estimate_now()
+    if before < n and not stop_only:   # the stop state (the last Weber value) starts omega = 0
+        xc, vc, exc, evc = _constant_fast(fp, ts[before:] - stop, x[-1], v[-1], ex[-1], ev[-1])
+        x = np.concatenate((x[:before], xc))
+        v = np.concatenate((v[:before], vc))
+        estimate = np.concatenate((estimate[:before], _relative(fp, xc, vc, exc, evc)))
+    return x, v, estimate
+
+
 def _relative(fp, x, v, ex, ev):
     """Estimated error relative to max(|x|, |x'|/rate); inf where it cannot be formed
     (not finite, or a state too small for relative digits), 0 for an exact zero."""
-    with np.errstate(all='ignore'):
-        size = np.maximum(np.abs(x), np.abs(v) / fp.rate)
-        estimate = np.maximum(ex, ev / fp.rate) / size
+    size = np.maximum(np.abs(x), np.abs(v) / fp.rate)
+    estimate = np.maximum(ex, ev / fp.rate) / size
+    # Usually every size is finite and >= 1e-290 and no estimate nan: three reductions
+    # tell (min and max are nan if any element is); the rest only when needed.
+    if size.size and not (size.min() >= 1e-290 and size.max() < math.inf
+                          and not math.isnan(estimate.max())):
         tiny = ~(size >= 1e-290)
         if tiny.any():
             exact_zero = (size == 0) & (ex == 0) & (ev == 0)

@@ -248,6 +248,23 @@ def test_uv_pair_rescues_large_tau_points():
     assert 0.3 < auto.fallback_fraction < 0.8
 
 
+def test_a_time_exactly_at_the_stop_is_the_stop_state():
+    """A time exactly at the stop gets the stop state (the last Weber point) whether later
+    times are asked for or not, also where the (U, V) pair rescues points before it; its
+    estimate without later times (the Weber one plus 2 eps of rounding) is not above the
+    one with them, and the other points' are the same."""
+    p = RigParams(omega0=9.0, brake_torque=0.3, damping=3.0)
+    t_stop = p.omega0 * p.shaft_inertia / p.brake_torque
+    t = np.linspace(0.0, t_stop, 31)
+    alone = closed_form_fast(p, t, fallback=False)
+    later = closed_form_fast(p, np.append(t, t_stop + 2.0), fallback=False)
+    assert np.array_equal(alone.x, later.x[:-1])
+    assert np.array_equal(alone.xdot, later.xdot[:-1])
+    assert np.array_equal(alone.error_estimate[:-1], later.error_estimate[:-2])
+    assert alone.error_estimate[-1] <= later.error_estimate[-2]
+    assert (alone.error_estimate <= FAST_RTOL).any()   # the rescue did certify some
+
+
 def test_outside_the_domain_everything_falls_back():
     """nu > 250 (|alpha| tiny against k2/m): no double evaluation is attempted; 'auto'
     returns mpmath's values exactly."""
