@@ -248,7 +248,8 @@ class MonitorSteps(Entities):
 
     # While inactive the reports are kept but latch nothing, as nothing is assessed.
     def _on_rig_interlock(self, msg: Bool) -> None:
-        latched = self.core.on_rig_interlock(bool(msg.data), take_over=self.active)
+        latched = self.core.on_rig_interlock(bool(msg.data), take_over=self.active,
+                                             now=time.monotonic())
         if latched:
             self._latched()
         self._evaluate(publish=latched)  # ~/safe may have waited for this report
@@ -258,15 +259,16 @@ class MonitorSteps(Entities):
             self.core.rig_interlocked = None
 
     def _take_over_rig_latch(self) -> None:
-        """Take over a latch the sim reported while this monitor was inactive
-        or in interlock none (SafetyMonitor.take_over_rig_latch), if a sim
-        still publishes the report: the reader keeps a dead sim's last one,
+        """Take over a latch the sim reports that this monitor does not hold
+        (SafetyMonitor.take_over_rig_latch: a previous monitor's, one reported
+        while this monitor was inactive or in interlock none, or the sim's own
+        on losing it), if a sim still publishes the report: the reader keeps a dead sim's last one,
         which is no latch anybody holds any more (asked here too, as the
         unmatched event may still be queued behind this call)."""
         subscription = self._rig_interlock_sub
         if subscription is not None and not subscription.get_publisher_count():
             self.core.rig_interlocked = None
-        if self.core.take_over_rig_latch():
+        if self.core.take_over_rig_latch(time.monotonic()):
             self._latched()
 
     def _on_end_stop_hits(self, msg: UInt32) -> None:
@@ -275,7 +277,9 @@ class MonitorSteps(Entities):
             self._evaluate(publish=True)
 
     def _on_end_stop_hits_matched(self, status) -> None:
-        if status.current_count == 0:  # the sim is gone: count a new one's impacts from 0
+        # A writer gone (a sim that exited, or one killed, once its DDS lease ran
+        # out): a new sim's impacts count from 0.
+        if status.current_count == 0 or status.current_count_change < 0:
             self.core.on_end_stop_source_gone()
 
     def _latched(self) -> None:
@@ -315,6 +319,7 @@ class MonitorSteps(Entities):
 
     def _on_tick(self) -> None:
         self._assert_liveliness()
+        self._take_over_rig_latch()  # a report that held past the echo window
         self.core.update_forecast()
         self._evaluate()
         if self.core.interlock.latched:
@@ -348,7 +353,11 @@ class MonitorSteps(Entities):
         # Not safe while the sim's report of its latch may still be on its
         # way: DDS does not order topics, and the state may arrive before a
         # latch a previous monitor left, which this one is about to take over.
-        safe = assessment.safe and not self._awaiting_rig_report()
+        # Nor while the sim reports a latch, whoever's: after a ~/reset, until
+        # the sim has released it; one this monitor does not hold yet (within
+        # the echo window), until it takes it over.
+        safe = (assessment.safe and not self._awaiting_rig_report()
+                and not self.core.rig_interlocked)
         if safe != self._safe:
             self._publish(self.safe_pub, Bool(data=safe))
             self._safe = safe

@@ -39,6 +39,12 @@ STATUS_NAMES = ('blade_monitor: bead position', 'blade_monitor: reaction R_y',
 # CPU). The bead's frequencies are ~3 rad/s, so RK4's error at 5 ms is far
 # below what matters here, and brentq locates the crossing inside the step.
 FORECAST_STEP = 0.005  # s of sim time
+# s, steady: how long a report of the rig's latch may hold true after this
+# monitor released its own before it counts as a latch this monitor does not
+# hold. An echo of its own (a report sent before the release, delivered after
+# it) ends within DDS latency, when the sim reports the release; one that
+# holds is the sim's own, latched on losing its monitor (interlock_lease).
+ECHO_WINDOW = 0.5
 
 # name: (default, unit, description, (low, high) or choices). The defaults
 # match config/rig.yaml, which the node reads; these serve tests and scripts.
@@ -365,6 +371,10 @@ class SafetyMonitor:
         self.interlock_decided = False
         # The rig's last report of the latch it obeys (on_rig_interlock); None before any.
         self.rig_interlocked: bool | None = None
+        # When that report last turned true, and when this monitor last sent a
+        # release (reset_interlock): steady seconds, for ECHO_WINDOW.
+        self.rig_interlocked_since: float | None = None
+        self.released_at: float | None = None
         # The rig's count of end-stop impacts last seen (on_end_stop_hits); None before any.
         self.end_stop_hits: int | None = None
 
@@ -458,25 +468,41 @@ class SafetyMonitor:
         self._forecast_due = True
         return True
 
-    def on_rig_interlock(self, engaged: bool, take_over: bool = True) -> bool:
-        """The rig's own report of its interlock (the sim's ~/interlocked),
-        kept, and with take_over the latch taken over if it is a previous
-        monitor's (take_over_rig_latch). True if it was."""
+    def on_rig_interlock(self, engaged: bool, take_over: bool = True,
+                         now: float | None = None) -> bool:
+        """The rig's own report of its interlock (the sim's ~/interlocked) at
+        steady time `now`, kept, and with take_over the latch taken over if it
+        is not this monitor's (take_over_rig_latch). True if it was."""
+        if engaged and not self.rig_interlocked:
+            self.rig_interlocked_since = now
         self.rig_interlocked = bool(engaged)
-        return take_over and self.take_over_rig_latch()
+        return take_over and self.take_over_rig_latch(now)
 
-    def take_over_rig_latch(self) -> bool:
-        """A latch the rig reports before this monitor has latched or been
-        reset is a previous monitor's: take it over, so that this monitor
-        reports it latched, its forecast assumes the brake, and its ~/reset
-        releases it, as a restarted panel shows a safety relay's latch. After
-        that the rig's latch is this monitor's own: a report sent before a
-        ~/reset and delivered after it must not latch again. In interlock
-        mode 'none' nothing is taken over (until the mode is 'brake': the node
-        asks again then, and on activation). True if the latch was taken over."""
-        if not self.rig_interlocked or self.interlock_decided or self.config.interlock != 'brake':
+    def take_over_rig_latch(self, now: float | None = None) -> bool:
+        """Take over a latch the rig reports that this monitor does not hold,
+        so that this monitor reports it latched, its forecast assumes the
+        brake, and its ~/reset releases it, as a restarted panel shows a
+        safety relay's latch. Before this monitor has latched or been reset,
+        any such report is a previous monitor's latch. After that a report
+        may be an echo of this monitor's own latch (sent before a ~/reset,
+        delivered after it), which must not latch again: it is taken over
+        once it has held for ECHO_WINDOW after the later of its start and
+        this monitor's last release (the sim's own latch, on losing this
+        monitor while it hung or was inactive). Call it again as time passes
+        (the node does at each tick). In interlock mode 'none' nothing is
+        taken over (until the mode is 'brake': the node asks again then, and
+        on activation). True if the latch was taken over."""
+        if (not self.rig_interlocked or self.interlock.latched
+                or self.config.interlock != 'brake'):
             return False
-        return self._trip('the rig was already interlocked (a previous monitor\'s latch)')
+        if not self.interlock_decided:
+            return self._trip("the rig was already interlocked (a previous monitor's latch)")
+        since = max(t for t in (self.rig_interlocked_since, self.released_at, -math.inf)
+                    if t is not None)
+        if now is None or now - since < ECHO_WINDOW:
+            return False
+        return self._trip("the rig reports a latch this monitor does not hold (the sim's own, "
+                          'latched when it lost this monitor: hung, inactive, or gone)')
 
     def on_end_stop_hits(self, hits: int, trip: bool = True) -> bool:
         """The rig's count of impacts on the end stops (the sim's
@@ -575,6 +601,7 @@ class SafetyMonitor:
         # The node publishes the latch after a reset whatever it is: from now
         # on the rig's latch is this monitor's.
         self.interlock_decided = True
+        self.released_at = now
         if self.config.interlock == 'none':
             return True, 'interlock is none: nothing to release'
         was_latched = self.interlock.latched

@@ -265,10 +265,14 @@ class SimRig(Entities):
         # reported (WARN); with one it latches the interlock (_lost_latch)
         # until a live monitor sends false, since a rig whose interlock is
         # gone is not safe.
-        self._monitor_latch = self._lost_latch = False
+        # A loss's latch outlives a cleanup and a new configure (like the lock):
+        # nothing but a live monitor's false may release it.
+        self._monitor_latch = False
+        self._lost_latch = getattr(self, '_lost_latch', False)
         self._monitor_matched = self._monitor_alive = self._monitor_seen = False
         self._monitor_lost = False
-        # A writer DDS will not match (say a longer lease, or none): its latch is never heard.
+        # A writer DDS will not match (no lease, or a longer one): its latch
+        # would never be heard, so with a lease it latches like a monitor lost.
         self._monitor_incompatible = None
         self.interlock_lease = get('interlock_lease')
         if get('interlock_topic'):
@@ -299,6 +303,10 @@ class SimRig(Entities):
         self.interlocked_pub = self._own(self.create_publisher(
             Bool, '~/interlocked', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                               durability=DurabilityPolicy.TRANSIENT_LOCAL)))
+        if self._lost_latch:
+            self.emulator.set_interlock(True)
+            self.get_logger().warning('the interlock latched when the monitor was lost still '
+                                      "holds: braking until a live monitor's ~/reset")
         self.interlocked_pub.publish(Bool(data=self.emulator.interlocked))
         # An impact, which in bounce mode no published sample need show (the
         # bead leaves the stop within the step): the monitor's interlock trips on it.
@@ -498,6 +506,7 @@ class SimRig(Entities):
         self._monitor_latch = bool(msg.data)
         if not msg.data:  # a live monitor's release (its ~/reset) ends a loss's latch too
             self._lost_latch = False
+            self._monitor_incompatible = None
         if self._obey_interlock():
             self._publish_diagnostics()
 
@@ -509,7 +518,9 @@ class SimRig(Entities):
     @locked
     def _on_interlock_liveliness(self, status) -> None:
         self._monitor_alive = status.alive_count > 0
-        self._watch_monitor()
+        # A lapse counts even if the writer is alive again by the time the
+        # event is taken (the counts are read then, the changes accumulated).
+        self._watch_monitor(lapsed=status.not_alive_count_change > 0)
 
     @locked
     def _on_interlock_incompatible(self, status) -> None:
@@ -520,11 +531,25 @@ class SimRig(Entities):
         self.get_logger().error(
             f'a writer on {self.interlock_sub.topic_name} offers a QoS this sim cannot match '
             f'({self._monitor_incompatible}; a writer must offer a liveliness lease no longer '
-            f'than interlock_lease = {self.interlock_lease:g} s): its latch is not heard')
+            f'than interlock_lease = {self.interlock_lease:g} s): its latch is not heard'
+            + (', so the sim latches its interlock until a live monitor\'s ~/reset'
+               if self.interlock_lease else ''))
+        if self.interlock_lease:
+            self._lost_latch = True
+            self._obey_interlock()
         self._publish_diagnostics()
 
-    def _watch_monitor(self) -> None:
+    def _watch_monitor(self, lapsed: bool = False) -> None:
         present = self._monitor_matched and (self._monitor_alive or not self.interlock_lease)
+        if lapsed and present and self.interlock_lease and not self._lost_latch:
+            # Lapsed and alive again before the event was taken: lost all the same.
+            self._lost_latch = True
+            self.get_logger().error(
+                f'a writer on {self.interlock_sub.topic_name} let its liveliness lapse '
+                f'(interlock_lease = {self.interlock_lease:g} s): braking with max_brake_torque '
+                "until a live monitor's ~/reset")
+            self._obey_interlock()
+            self._publish_diagnostics()
         self._monitor_seen = self._monitor_seen or present
         lost = self._monitor_seen and not present
         if lost == self._monitor_lost:

@@ -174,7 +174,8 @@ def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
 def test_an_inactive_sim_reports_a_release_of_the_interlock(tmp_path):
     """The sim obeys the monitor's ~/interlock in every state, and its
     ~/interlocked says so in every state: a release while inactive, dropped by
-    a lifecycle publisher, would leave true cached for a monitor started later."""
+    a lifecycle publisher, would leave true cached for a monitor started later.
+    The latch of a monitor lost holds through a cleanup and a new configure."""
     from lifecycle_msgs.msg import Transition
     from rclpy.duration import Duration
     from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
@@ -212,6 +213,21 @@ def test_an_inactive_sim_reports_a_release_of_the_interlock(tmp_path):
                                        lambda msg: late.append(msg.data), latched)
         rp.wait_until(lambda: late, 'the late joiner served', alive=sim.assert_alive)
         assert late == [False]
+        # The writer gone (a monitor that exited): the sim latches, and the latch
+        # outlives a cleanup and a new configure; only a live writer's false ends it.
+        probe.node.destroy_publisher(interlock)
+        rp.wait_until(lambda: reports[-1] is True, 'the sim latched on the loss',
+                      alive=sim.assert_alive)
+        assert life.transition(Transition.TRANSITION_CLEANUP)
+        count = len(reports)
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        rp.wait_until(lambda: len(reports) > count, 'the report of the new configure',
+                      alive=sim.assert_alive)
+        assert reports[-1] is True
+        interlock = probe.node.create_publisher(Bool, '/blade_monitor/interlock', heartbeat)
+        interlock.publish(Bool(data=False))
+        rp.wait_until(lambda: reports[-1] is False, "released by a live writer's false",
+                      alive=sim.assert_alive)
     finally:
         if probe is not None:
             probe.close()
@@ -308,6 +324,10 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
         # Fed by a running sim: safe once the data is fresh.
         rp.wait_until(lambda: any(m.data for m in probe.messages('/blade_monitor/safe')),
                       '~/safe true', alive=processes.assert_alive)
+        # Reset once (nothing latched): a latch the sim reports later is then no
+        # previous monitor's, the harder case for taking it over below.
+        reset = probe.node.create_client(Trigger, '/blade_monitor/reset')
+        assert Lifecycle.call(reset, Trigger.Request(), idempotent=True).success
         rp.wait_until(lambda: len(monitor_statuses(probe)) >= 2,
                       'the monitor diagnostics', alive=processes.assert_alive)
 
@@ -328,9 +348,13 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
         assert life.transition(Transition.TRANSITION_ACTIVATE)  # publishes ~/safe again at once
         rp.wait_until(lambda: len(probe.messages('/blade_monitor/safe')) > before[1],
                       '~/safe after activating again', alive=processes.assert_alive)
-        # Active again, it takes that latch over (not safe) until its ~/reset.
+        # Active again, it is not safe while the sim is latched, takes that latch
+        # over, and its ~/reset releases it.
         assert probe.messages('/blade_monitor/safe')[-1].data is False
-        reset = probe.node.create_client(Trigger, '/blade_monitor/reset')
+        rp.wait_until(lambda: any(s.name == 'blade_monitor: forecast and interlock' and any(
+            kv.key == 'interlock_latched' and kv.value == 'true' for kv in s.values)
+            for array in monitor_statuses(probe)[-1:] for s in array.status),
+            'the monitor to take the latch over', alive=processes.assert_alive)
         response = Lifecycle.call(reset, Trigger.Request(), idempotent=True)
         assert response.success, response.message
         rp.wait_until(lambda: probe.messages('/blade_monitor/safe')[-1].data

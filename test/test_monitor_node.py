@@ -472,8 +472,11 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
     liveliness). Its ~/interlock's manual liveliness lapses after
     interlock_lease (1 s, config/rig.yaml), and the sim latches its own
     interlock: it brakes with max_brake_torque and refuses an omega command.
-    SIGCONT: the monitor is back, the latch holds, and its ~/reset releases it.
-    Before the hang, a live monitor trips nothing for longer than the lease."""
+    SIGCONT: the monitor is back, the latch holds, the monitor holds it too
+    (it has been reset before, so the sim's report is no previous monitor's:
+    it takes it over past the echo window, if it has not gone STALE), and its
+    ~/reset releases it. Before the hang, a live monitor trips nothing for
+    longer than the lease."""
     monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML)
     sim = Process(tmp_path, 'sim', 'blade_osc.sim_node', '--params-file', RIG_YAML)
     both = (monitor, sim)
@@ -491,6 +494,10 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
             == ('false', 'false', 'false'), values
         assert probe.safe[-1][1] is True
         conftest.assert_loopback_only([sim.pid, monitor.pid])
+        # Reset once (nothing latched): from now on a latch the sim reports may be an
+        # echo of this monitor's own, the harder case for taking it over.
+        assert probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both,
+                          idempotent=True).success
 
         os.kill(monitor.pid, signal.SIGSTOP)
         stopped, hung_at = True, time.monotonic()
@@ -501,8 +508,9 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
         assert values['interlocked'] == 'true' and values['mode'] == 'interlock', values
         assert float(values['command']) == MAX_BRAKE_TORQUE
         assert probe.sim_status[0] == WARN and 'monitor gone' in probe.sim_status[1]
-        # The lease runs from the last assertion, at most a tick (0.1 s) before the stop.
-        assert 0.85 <= delay, delay
+        # The lease runs from the last assertion, at most a tick (0.1 s) before the stop;
+        # the upper bound leaves 2 s for a loaded machine.
+        assert 0.85 <= delay <= 3.0, delay
         print(f'\nhung monitor: the sim latched {delay * 1e3:.0f} ms after SIGSTOP '
               '(interlock_lease 1 s)')
         probe.wait_for(lambda: any(j[4] == pytest.approx(-MAX_BRAKE_TORQUE, rel=1e-9)
@@ -520,7 +528,9 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
         back = time.monotonic()
         probe.wait_for(lambda: time.monotonic() - back >= 1.5, '1.5 s', TIMEOUT, both)
         assert probe.sim_values['interlocked'] == 'true', probe.sim_values  # latched: no release
-        assert probe.safe[-1][1] is False  # the monitor took the latch over (or went STALE)
+        probe.wait_for(lambda: probe.last(FORECAST)[2].get('interlock_latched') == 'true',
+                       'the monitor to hold the latch', TIMEOUT, both)
+        assert probe.safe[-1][1] is False, probe.timeline()
         # (Resent if unanswered: a second reset answers 'was not latched', success too.)
         response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both,
                               idempotent=True)
@@ -539,7 +549,8 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
 def test_a_monitor_without_the_lease_is_flagged_by_the_sim(probe, tmp_path):
     """A monitor that offers no liveliness lease (interlock_lease 0) to a sim
     that asks for one is an incompatible QoS: DDS never matches them, so the
-    sim would never hear its latch. The sim says so (WARN, naming the policy)."""
+    sim would never hear its latch. The sim says so (WARN, naming the policy)
+    and latches its interlock, as for a monitor lost."""
     monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML,
                       '-p', 'interlock_lease:=0.0')
     sim = Process(tmp_path, 'sim', 'blade_osc.sim_node', '--params-file', RIG_YAML,
@@ -550,10 +561,38 @@ def test_a_monitor_without_the_lease_is_flagged_by_the_sim(probe, tmp_path):
             lambda: 'incompatible' in probe.sim_status[1] and probe.sim_status,
             'the sim to flag the monitor', STARTUP_TIMEOUT, both)
         assert level == WARN and 'LIVELINESS' in message, message
-        assert probe.sim_values['monitor_lost'] == 'false'  # never heard, so never lost
+        # Never heard, so never lost; but a monitor it cannot hear latches it.
+        values = probe.sim_values
+        assert (values['monitor_lost'], values['monitor_lost_latch'], values['interlocked'],
+                values['mode']) == ('false', 'true', 'true', 'interlock'), values
     finally:
         monitor.stop()
         sim.stop()
+
+
+def test_a_new_sims_end_stop_count_is_compared_with_0_once_the_old_writer_is_gone(
+        probe, tmp_path):
+    """The probe plays two sims' ~/end_stop_hits: the first count heard (3) is
+    the baseline; its writer destroyed, the monitor counts from 0, so a new
+    writer's 3 (impacts the new sim made before it was heard) trips."""
+    monitor = start_monitor(tmp_path)
+    try:
+        def hits():
+            return probe.last(POSITION)[2].get('end_stop_hits')
+        first = probe.node.create_publisher(UInt32, '/blade_sim/end_stop_hits', SAFE_QOS)
+        first.publish(UInt32(data=3))
+        probe.wait_for(lambda: hits() == '3', 'the baseline 3', STARTUP_TIMEOUT, (monitor,))
+        assert probe.last(FORECAST)[2]['interlock_latched'] == 'false'
+        probe.node.destroy_publisher(first)
+        probe.wait_for(lambda: hits() == '0', 'the count from 0', TIMEOUT, (monitor,))
+        second = probe.node.create_publisher(UInt32, '/blade_sim/end_stop_hits', SAFE_QOS)
+        second.publish(UInt32(data=3))
+        level, message, values = probe.wait_for(
+            lambda: probe.last(FORECAST)[2].get('interlock_latched') == 'true'
+            and probe.last(FORECAST), 'the trip', TIMEOUT, (monitor,))
+        assert 'end stop hit' in message and '3 impact(s)' in message, message
+    finally:
+        monitor.stop()
 
 
 def test_a_dead_sims_latch_report_is_not_taken_over(probe, tmp_path):

@@ -461,8 +461,9 @@ def test_sim_and_monitor_killed_and_restarted(probe, processes, tmp_path):
                TIMEOUT, sim2.assert_alive)
     # Its liveliness lapsed after interlock_lease (1 s; its participant lives on in DDS
     # for 20 s): the sim latched on the loss as well as on the monitor's own latch.
+    # Bounded well inside those 20 s, so that it is the lease that is seen lapsing.
     wait_until(lambda: sim_value('monitor_lost_latch') == 'true' and sim_value('monitor_lost')
-               == 'true', 'the sim latched on the lost monitor', TIMEOUT, sim2.assert_alive)
+               == 'true', 'the sim latched on the lost monitor', 8.0, sim2.assert_alive)
     # -- a restarted monitor takes over the latch the sim still obeys (the
     # sim's ~/interlocked), and releases it on its ~/reset; a late joiner is
     # served the current ~/safe

@@ -13,8 +13,8 @@ from hypothesis import given, settings, strategies as st
 from blade_osc import load_scenario, RigParams
 from blade_osc.emulator import Emulator, Limits
 from blade_osc.omega_law import setpoint_law, torque_law
-from blade_osc.safety import (ERROR, OK, STALE, STATUS_NAMES, WARN, MonitorConfig, RigState,
-                              SafetyMonitor, forecast, freshness_level, OWN_PARAMETERS,
+from blade_osc.safety import (ECHO_WINDOW, ERROR, OK, STALE, STATUS_NAMES, WARN, MonitorConfig,
+                              RigState, SafetyMonitor, forecast, freshness_level, OWN_PARAMETERS,
                               parameter_problem, position_level, reaction_level)
 from blade_osc.scenarios import config_dir, read_ros_parameters
 from blade_osc.simulate import simulate
@@ -479,6 +479,41 @@ def test_a_latch_reported_while_the_mode_was_none_or_inactive_is_taken_over_late
     released.on_rig_interlock(True, take_over=False)
     assert not released.on_rig_interlock(False, take_over=False)
     assert not released.take_over_rig_latch()  # the latest report counts
+
+
+def test_a_decided_monitor_takes_over_a_latch_that_outlasts_the_echo_window():
+    """After this monitor latched or was reset, a report of the rig's latch
+    may be the echo of its own (sent before the release, delivered after it):
+    not taken over while within ECHO_WINDOW of the later of the report's start
+    and the release. One that holds longer is the sim's own (latched when it
+    lost this monitor, hung or inactive): taken over, so that the monitor
+    shows the latch and its ~/reset releases it."""
+    # The echo: latched, report true, reset at 10 s; the tick 0.1 s later, then the
+    # sim's release report.
+    echo = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    echo._trip('test')
+    assert not echo.on_rig_interlock(True, now=1.0)  # this monitor's own latch
+    assert fed(echo, 10.0, x=0.2, t=10.0).reset_interlock(10.0)[0]
+    assert not echo.take_over_rig_latch(10.1) and not echo.interlock.latched
+    assert not echo.on_rig_interlock(False, now=10.12)
+    assert not echo.take_over_rig_latch(20.0) and not echo.interlock.latched
+    # The sim's own latch after a reset: a report true from 30 s on.
+    lost = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    assert fed(lost, 5.0, x=0.2, t=5.0).reset_interlock(5.0) == (True, 'interlock was not latched')
+    assert not lost.on_rig_interlock(True, now=30.0)
+    assert not lost.take_over_rig_latch(30.0 + ECHO_WINDOW / 2) and not lost.interlock.latched
+    assert lost.take_over_rig_latch(30.0 + ECHO_WINDOW) and lost.interlock.latched
+    assert 'does not hold' in lost.interlock.reason
+    # Reported while inactive long ago, the monitor reset before: on activation at once.
+    inactive = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    assert fed(inactive, 1.0, x=0.2, t=1.0).reset_interlock(1.0)[0]
+    inactive.on_rig_interlock(True, take_over=False, now=2.0)
+    assert inactive.take_over_rig_latch(9.0) and inactive.interlock.latched
+    # In interlock none, nothing is taken over, however long it holds.
+    none = fed(SafetyMonitor(MonitorConfig(interlock='none')), 0.0)
+    assert none.reset_interlock(1.0) == (True, 'interlock is none: nothing to release')
+    none.on_rig_interlock(True, now=2.0)
+    assert not none.take_over_rig_latch(100.0) and not none.interlock.latched
 
 
 def test_commands_feed_the_forecast_and_refused_ones_are_ignored():
