@@ -16,7 +16,7 @@ Topics (relative names, like the simulator's; reliable, depth 10):
   publishes   /diagnostics     diagnostic_msgs/DiagnosticArray  1 Hz and at once on a level change
               ~/safe           std_msgs/Bool  transient local, depth 1: on every change; false
                                until fresh data arrives, and while anything is ERROR or STALE
-                               or the interlock is latched
+                               or the interlock is latched, or the sim reports a latch
               ~/interlock      std_msgs/Bool  transient local, depth 1: true on latching,
                                false on a ~/reset that releases it (nothing before the first
                                latch: a new monitor does not release its predecessor's); the
