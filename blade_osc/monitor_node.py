@@ -56,6 +56,7 @@ from std_srvs.srv import Trigger
 
 from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
                            rig_parameter_specs, run_node, tool_parameter_names)
+from .params import ALL_FIELDS
 from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor
 from .scenarios import config_dir, read_ros_parameters
 from .sim_node import HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS
@@ -204,6 +205,10 @@ class MonitorSteps(Entities):
         return self.core.config.replace(
             **{c.name: c.value for c in changes if c.name in self._names})
 
+    @staticmethod
+    def _config_value(config: MonitorConfig, name: str):
+        return getattr(config.rig if name in ALL_FIELDS else config, name)
+
     def _check_parameters(self, changes) -> SetParametersResult:
         if not self._ready:
             return SetParametersResult(successful=True)
@@ -218,7 +223,16 @@ class MonitorSteps(Entities):
 
     def _apply_parameters(self, changes) -> None:
         if self._ready:
-            self.core.set_config(self._changed_config(changes))
+            config = self._changed_config(changes)
+            # What the interlock judges by, changed while it runs: in the log,
+            # as a real rig's panel records a change of its trip settings.
+            for name in self._names:
+                old, new = self._config_value(self.core.config, name), \
+                    self._config_value(config, name)
+                if old != new:
+                    self.get_logger().warning(f'{name} changed from {old!r} to {new!r} '
+                                              '(a live change of what the monitor judges by)')
+            self.core.set_config(config)
             if self.active:  # interlock none -> brake
                 self._take_over_rig_latch()
             self._evaluate(publish=True)

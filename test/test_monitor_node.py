@@ -658,6 +658,9 @@ def test_parameters_descriptors_and_initial_safe(probe, tmp_path):
         probe.wait_for(lambda: [d for at, d in probe.diags_since(accepted)
                                 if d[REACTION][2]['ry_limit'] == '8'],
                        'diagnostics with the new ry_limit', TIMEOUT, (monitor,))
+        # A live change of a trip setting is in the log, old and new value.
+        probe.wait_for(lambda: 'ry_limit changed from 10.0 to 8.0' in monitor.log(),
+                       'the change logged', TIMEOUT, (monitor,))
 
         request = DescribeParameters.Request(names=['ry_limit', 'interlock', 'half_length'])
         ry_limit, interlock, half_length = probe.call(
