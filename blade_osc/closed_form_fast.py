@@ -77,9 +77,13 @@ _WEBER_NU = (0.0, 80.0)
 _WEBER_SMAX = 24.0
 _WEBER_ACCURACY = 1e-12
 _WEBER_WRONSKIAN = 2.0 / math.sqrt(math.pi)  # W_s[U(a, sqrt2 s), V(a, sqrt2 s)]
-# Taylor continuation inside a cell: degree and reach (local scale x half-width).
+# Taylor continuation inside a cell: degree and reach (local scale x half-width). Each
+# cell costs four hyp1f1 anchors, the largest single cost of a call; at reach 3 the
+# degree-28 majorant's tail stays below 1e-14 of the sum (the cells' trust test) on the
+# scenarios and the bench's hard cases, with 2 of transient I's 8 cells fewer than at
+# 2.5, and no more points uncertified (a random survey of 40 rigs: the same fraction).
 _TAYLOR_DEGREE = 28
-_TAYLOR_REACH = 2.5
+_TAYLOR_REACH = 3.0
 _POWERS = np.arange(64, dtype=float)
 _UNIT_GRID = np.linspace(0.0, 1.0, 129)
 _SUMS = {m: np.stack([np.ones(m + 1), np.arange(m + 1.0)], axis=1) for m in range(8, 48)}
