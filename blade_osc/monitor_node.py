@@ -291,9 +291,12 @@ class MonitorSteps(Entities):
             self._evaluate(publish=True)
 
     def _on_end_stop_hits_matched(self, status) -> None:
-        # A writer gone (a sim that exited, or one killed, once its DDS lease ran
-        # out): a new sim's impacts count from 0.
-        if status.current_count == 0 or status.current_count_change < 0:
+        # The last writer gone (a sim that exited, or one killed, once its DDS
+        # lease ran out): a new sim's impacts count from 0. Not when one of two
+        # goes (a killed sim's writer outliving its successor's first count):
+        # which count was whose is not known here, and the survivor's unchanged
+        # count, served again, would read as impacts.
+        if status.current_count == 0:
             self.core.on_end_stop_source_gone()
 
     def _latched(self) -> None:

@@ -44,7 +44,9 @@ FORECAST_STEP = 0.005  # s of sim time
 # hold. An echo of its own (a report sent before the release, delivered after
 # it) ends within DDS latency, when the sim reports the release; one that
 # holds is the sim's own, latched on losing its monitor (interlock_lease).
-ECHO_WINDOW = 0.5
+# Two stale_timeouts: a stall of the sim that long trips STALE anyway, and
+# ~/safe is false while the sim reports a latch, so waiting costs nothing.
+ECHO_WINDOW = 1.0
 
 # name: (default, unit, description, (low, high) or choices). The defaults
 # match config/rig.yaml, which the node reads; these serve tests and scripts.

@@ -504,7 +504,13 @@ class SimRig(Entities):
     @locked
     def _on_interlock(self, msg: Bool) -> None:
         self._monitor_latch = bool(msg.data)
-        if not msg.data:  # a live monitor's release (its ~/reset) ends a loss's latch too
+        if not msg.data and self._lost_latch and not self._monitor_alive:
+            # Not from a live monitor: a sample kept by a writer that hangs, served
+            # again to this subscription (transient local) after a new configure.
+            self.get_logger().warning(
+                f'a release on {self.interlock_sub.topic_name} from a writer not live: the '
+                "interlock latched on losing the monitor holds until a live monitor's ~/reset")
+        elif not msg.data:  # a live monitor's release (its ~/reset) ends a loss's latch too
             self._lost_latch = False
             self._monitor_incompatible = None
         if self._obey_interlock():

@@ -224,10 +224,73 @@ def test_an_inactive_sim_reports_a_release_of_the_interlock(tmp_path):
         rp.wait_until(lambda: len(reports) > count, 'the report of the new configure',
                       alive=sim.assert_alive)
         assert reports[-1] is True
+        # A writer that is not live yet is not heard releasing it: the release is
+        # sent until the sim has seen this one live, as an operator calls ~/reset again.
         interlock = probe.node.create_publisher(Bool, '/blade_monitor/interlock', heartbeat)
-        interlock.publish(Bool(data=False))
-        rp.wait_until(lambda: reports[-1] is False, "released by a live writer's false",
+
+        def released():
+            interlock.publish(Bool(data=False))
+            time.sleep(0.2)
+            return reports[-1] is False
+        rp.wait_until(released, "released by a live writer's false", alive=sim.assert_alive)
+    finally:
+        if probe is not None:
+            probe.close()
+        processes.stop_all()
+
+
+def test_a_hung_writers_old_release_does_not_release_the_sims_latch(tmp_path):
+    """A writer on interlock_topic that published false, then hangs (a manual
+    liveliness no longer asserted, as the monitor's): the sim latches. After
+    a cleanup and a configure, its new subscription is served that old false
+    (transient local): a release from a writer that is not live is refused,
+    and the latch holds. Live again, the writer's false releases it."""
+    from lifecycle_msgs.msg import Transition
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Bool
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    processes = rp.Processes()
+    probe = None
+    try:
+        sim = processes.start(LifecycleProcess('sim_node', ['--ros-args'], tmp_path / 'sim.log'))
+        probe = rp.Probe('lifecycle_hung_writer_probe')
+        heartbeat = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                               liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
+                               liveliness_lease_duration=Duration(seconds=1.0))
+        writer = probe.node.create_publisher(Bool, '/blade_monitor/interlock', heartbeat)
+        alive = [True]
+        probe.node.create_timer(0.1, lambda: alive[0] and writer.assert_liveliness())
+        reports = []
+        probe.node.create_subscription(Bool, '/blade_sim/interlocked',
+                                       lambda msg: reports.append(msg.data), latched)
+        life = Lifecycle(probe, 'blade_sim')
+        life.wait_for_services(sim)
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        writer.publish(Bool(data=False))  # a reset: kept as the writer's last sample
+        time.sleep(1.5)  # heard live
+        assert reports and reports[-1] is False
+        alive[0] = False  # hangs
+        rp.wait_until(lambda: reports[-1] is True, 'the sim latched on the lapse',
                       alive=sim.assert_alive)
+        assert life.transition(Transition.TRANSITION_CLEANUP)
+        count = len(reports)
+        assert life.transition(Transition.TRANSITION_CONFIGURE)
+        rp.wait_until(lambda: len(reports) > count, 'the report of the new configure',
+                      alive=sim.assert_alive)
+        time.sleep(1.5)  # the old false served to the new subscription, and refused
+        assert reports[count:] == [True] * (len(reports) - count), reports
+        assert 'from a writer not live' in sim.output()
+        alive[0] = True
+        time.sleep(0.5)
+
+        def released():
+            writer.publish(Bool(data=False))
+            time.sleep(0.2)
+            return reports[-1] is False
+        rp.wait_until(released, "released by the live writer's false", alive=sim.assert_alive)
     finally:
         if probe is not None:
             probe.close()

@@ -474,10 +474,12 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
     interlock: it brakes with max_brake_torque and refuses an omega command.
     SIGCONT: the monitor is back, the latch holds, the monitor holds it too
     (it has been reset before, so the sim's report is no previous monitor's:
-    it takes it over past the echo window, if it has not gone STALE), and its
-    ~/reset releases it. Before the hang, a live monitor trips nothing for
-    longer than the lease."""
-    monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML)
+    it takes it over past the echo window; stale_timeout 5 s, so that the
+    hang does not make it latch on STALE data instead), and its ~/reset
+    releases it. Before the hang, a live monitor trips nothing for longer
+    than the lease."""
+    monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML,
+                      '-p', 'stale_timeout:=5.0')
     sim = Process(tmp_path, 'sim', 'blade_osc.sim_node', '--params-file', RIG_YAML)
     both = (monitor, sim)
     stopped = False
@@ -530,6 +532,7 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
         assert probe.sim_values['interlocked'] == 'true', probe.sim_values  # latched: no release
         probe.wait_for(lambda: probe.last(FORECAST)[2].get('interlock_latched') == 'true',
                        'the monitor to hold the latch', TIMEOUT, both)
+        assert 'does not hold' in probe.last(FORECAST)[1], probe.timeline()
         assert probe.safe[-1][1] is False, probe.timeline()
         # (Resent if unanswered: a second reset answers 'was not latched', success too.)
         response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both,
