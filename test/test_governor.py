@@ -230,20 +230,28 @@ def test_governor_node_keeps_r_y_inside_the_limit(tmp_path, assert_loopback_only
 def test_governor_node_started_near_the_goal_lands_on_it(tmp_path):
     """A spin-up from 3 to 3.02 rad/s (transient V: constant omega): the torque
     is capped so that one sample period lands on the goal. The first sample
-    has no period yet; commanded uncapped there, the drive ran the shaft to
-    3.1 rad/s, five times the step."""
+    has no period yet; commanded uncapped there (10 N*m), the drive ran the
+    shaft to 3.1 rad/s, five times the step. Every command is checked against
+    the cap of the first period, J*(3.02 - 3)/10 ms = 2 N*m. How far omega runs
+    past the goal also depends on how late the last command reaches the sim
+    (the rig keeps a command until the next): a governor process the OS
+    stalls for 40 ms of sim time runs it to 3.1 rad/s with capped commands
+    (seen once under a full test run), so that is bounded only loosely."""
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
     processes = rp.Processes()
     probe = rp.Probe('governor_goal_probe')
     try:
         probe.watch(JointState, '/joint_states')
+        probe.watch(Float64, '/brake_torque')
         processes.start(rp.sim(tmp_path, 'transient_v', '-p', 'real_time_factor:=0.5'))
         governor = processes.start(rp.NodeProcess(
             'governor_node', ['--ros-args', '-p', 'direction:=up', '-p', 'omega_goal:=3.02'],
             tmp_path / 'governor.log'))
         node = probe.node
         rp.wait_until(lambda: node.count_subscribers('/joint_states') >= 2
-                      and node.count_subscribers('/brake_torque') >= 1,
+                      and node.count_subscribers('/brake_torque') >= 1
+                      and probe.subscriptions['/brake_torque'].get_publisher_count() >= 1,
                       'the governor and the sim to connect', rp.STARTUP_TIMEOUT,
                       alive=processes.assert_alive)
         probe.unpause_sim()
@@ -251,7 +259,10 @@ def test_governor_node_started_near_the_goal_lands_on_it(tmp_path):
         time.sleep(0.5)  # samples after the governor's last command
         omegas = [j.velocity[0] for j in probe.messages('/joint_states')]
         assert omegas[0] == 3.0 and 3.02 - 1e-9 <= omegas[-1], omegas[-5:]
-        assert max(omegas) <= 3.02 + 1e-9, f'ran past the goal to {max(omegas):.4f} rad/s'
+        commands = [m.data for m in probe.messages('/brake_torque')]
+        assert commands and commands[-1] == 0.0, commands  # the final: hold the speed
+        assert all(-2.0 - 1e-9 <= torque <= 0.0 for torque in commands), commands
+        assert max(omegas) <= 3.02 + 0.2, f'ran past the goal to {max(omegas):.4f} rad/s'
     finally:
         probe.close()
         processes.stop_all()
