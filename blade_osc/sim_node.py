@@ -534,27 +534,28 @@ class SimRig(Entities):
             self._monitor_incompatible = QoSPolicyKind(status.last_policy_kind).name
         except ValueError:
             self._monitor_incompatible = str(status.last_policy_kind)
-        self.get_logger().error(
-            f'a writer on {self.interlock_sub.topic_name} offers a QoS this sim cannot match '
-            f'({self._monitor_incompatible}; a writer must offer a liveliness lease no longer '
-            f'than interlock_lease = {self.interlock_lease:g} s): its latch is not heard'
-            + (', so the sim latches its interlock until a live monitor\'s ~/reset'
-               if self.interlock_lease else ''))
+        why = (f'a writer on {self.interlock_sub.topic_name} offers a QoS this sim cannot '
+               f'match ({self._monitor_incompatible}; a writer must offer a liveliness lease no '
+               f'longer than interlock_lease = {self.interlock_lease:g} s): its latch is not heard')
         if self.interlock_lease:
-            self._lost_latch = True
-            self._obey_interlock()
+            self._latch_on_loss(why)
+        else:
+            self.get_logger().error(why)
         self._publish_diagnostics()
+
+    def _latch_on_loss(self, why: str) -> None:
+        """Latch the interlock on losing the monitor (interlock_lease > 0)."""
+        self._lost_latch = True
+        self.get_logger().error(f"{why}: braking with max_brake_torque until a live "
+                                "monitor's ~/reset")
+        self._obey_interlock()
 
     def _watch_monitor(self, lapsed: bool = False) -> None:
         present = self._monitor_matched and (self._monitor_alive or not self.interlock_lease)
         if lapsed and present and self.interlock_lease and not self._lost_latch:
             # Lapsed and alive again before the event was taken: lost all the same.
-            self._lost_latch = True
-            self.get_logger().error(
-                f'a writer on {self.interlock_sub.topic_name} let its liveliness lapse '
-                f'(interlock_lease = {self.interlock_lease:g} s): braking with max_brake_torque '
-                "until a live monitor's ~/reset")
-            self._obey_interlock()
+            self._latch_on_loss(f'a writer on {self.interlock_sub.topic_name} let its liveliness '
+                                f'lapse (interlock_lease = {self.interlock_lease:g} s)')
             self._publish_diagnostics()
         self._monitor_seen = self._monitor_seen or present
         lost = self._monitor_seen and not present
@@ -570,11 +571,8 @@ class SimRig(Entities):
             # Latched, not just held while it is gone: a monitor back (restarted, or one
             # that hung and resumed) takes the latch over from ~/interlocked, as after
             # any latch, and its ~/reset releases it; nothing releases it unseen.
-            self._lost_latch = True
-            self.get_logger().error(
-                f'the monitor is gone (no writer on {topic} asserted its liveliness within '
-                f'interlock_lease = {self.interlock_lease:g} s): braking with max_brake_torque '
-                "until a live monitor's ~/reset")
+            self._latch_on_loss(f'the monitor is gone (no writer on {topic} asserted its '
+                                f'liveliness within interlock_lease = {self.interlock_lease:g} s)')
         else:
             self.get_logger().error(f'the monitor is gone (no writer on {topic}): nothing '
                                     'interlocks the rig until one is back (interlock_lease 0)')

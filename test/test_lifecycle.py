@@ -171,13 +171,46 @@ def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
         processes.stop_all()
 
 
+def interlock_writer_qos(liveliness):
+    """A writer on the sim's interlock_topic: a lease no longer than its
+    interlock_lease (1 s), of the kind `liveliness`."""
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL, liveliness=liveliness,
+                      liveliness_lease_duration=Duration(seconds=1.0))
+
+
+def reconfigure(life, reports, sim) -> int:
+    """Cleanup and configure the sim; wait for the new configure's ~/interlocked
+    report. Returns how many reports came before it."""
+    from lifecycle_msgs.msg import Transition
+    assert life.transition(Transition.TRANSITION_CLEANUP)
+    count = len(reports)
+    assert life.transition(Transition.TRANSITION_CONFIGURE)
+    rp.wait_until(lambda: len(reports) > count, 'the report of the new configure',
+                  alive=sim.assert_alive)
+    return count
+
+
+def release_until_reported(writer, reports, sim, what: str) -> None:
+    """Send false until the sim reports the release, as an operator calls
+    ~/reset again: a writer's first false may come before the sim has seen it live."""
+    from std_msgs.msg import Bool
+
+    def released():
+        writer.publish(Bool(data=False))
+        time.sleep(0.2)
+        return reports[-1] is False
+    rp.wait_until(released, what, alive=sim.assert_alive)
+
+
 def test_an_inactive_sim_reports_a_release_of_the_interlock(tmp_path):
     """The sim obeys the monitor's ~/interlock in every state, and its
     ~/interlocked says so in every state: a release while inactive, dropped by
     a lifecycle publisher, would leave true cached for a monitor started later.
     The latch of a monitor lost holds through a cleanup and a new configure."""
     from lifecycle_msgs.msg import Transition
-    from rclpy.duration import Duration
     from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Bool
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -187,12 +220,8 @@ def test_an_inactive_sim_reports_a_release_of_the_interlock(tmp_path):
     try:
         sim = processes.start(LifecycleProcess('sim_node', ['--ros-args'], tmp_path / 'sim.log'))
         probe = rp.Probe('lifecycle_interlock_probe')
-        # A writer on interlock_topic offers a lease no longer than the sim's
-        # interlock_lease (1 s); an automatic one is asserted by DDS itself.
-        heartbeat = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                               liveliness=LivelinessPolicy.AUTOMATIC,
-                               liveliness_lease_duration=Duration(seconds=1.0))
+        # An automatic liveliness is asserted by DDS itself.
+        heartbeat = interlock_writer_qos(LivelinessPolicy.AUTOMATIC)
         interlock = probe.node.create_publisher(Bool, '/blade_monitor/interlock', heartbeat)
         reports = []
         probe.node.create_subscription(Bool, '/blade_sim/interlocked',
@@ -218,21 +247,10 @@ def test_an_inactive_sim_reports_a_release_of_the_interlock(tmp_path):
         probe.node.destroy_publisher(interlock)
         rp.wait_until(lambda: reports[-1] is True, 'the sim latched on the loss',
                       alive=sim.assert_alive)
-        assert life.transition(Transition.TRANSITION_CLEANUP)
-        count = len(reports)
-        assert life.transition(Transition.TRANSITION_CONFIGURE)
-        rp.wait_until(lambda: len(reports) > count, 'the report of the new configure',
-                      alive=sim.assert_alive)
+        reconfigure(life, reports, sim)
         assert reports[-1] is True
-        # A writer that is not live yet is not heard releasing it: the release is
-        # sent until the sim has seen this one live, as an operator calls ~/reset again.
         interlock = probe.node.create_publisher(Bool, '/blade_monitor/interlock', heartbeat)
-
-        def released():
-            interlock.publish(Bool(data=False))
-            time.sleep(0.2)
-            return reports[-1] is False
-        rp.wait_until(released, "released by a live writer's false", alive=sim.assert_alive)
+        release_until_reported(interlock, reports, sim, "released by a live writer's false")
     finally:
         if probe is not None:
             probe.close()
@@ -246,7 +264,6 @@ def test_a_hung_writers_old_release_does_not_release_the_sims_latch(tmp_path):
     (transient local): a release from a writer that is not live is refused,
     and the latch holds. Live again, the writer's false releases it."""
     from lifecycle_msgs.msg import Transition
-    from rclpy.duration import Duration
     from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Bool
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -256,11 +273,8 @@ def test_a_hung_writers_old_release_does_not_release_the_sims_latch(tmp_path):
     try:
         sim = processes.start(LifecycleProcess('sim_node', ['--ros-args'], tmp_path / 'sim.log'))
         probe = rp.Probe('lifecycle_hung_writer_probe')
-        heartbeat = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                               liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
-                               liveliness_lease_duration=Duration(seconds=1.0))
-        writer = probe.node.create_publisher(Bool, '/blade_monitor/interlock', heartbeat)
+        manual = interlock_writer_qos(LivelinessPolicy.MANUAL_BY_TOPIC)
+        writer = probe.node.create_publisher(Bool, '/blade_monitor/interlock', manual)
         alive = [True]
         probe.node.create_timer(0.1, lambda: alive[0] and writer.assert_liveliness())
         reports = []
@@ -275,22 +289,12 @@ def test_a_hung_writers_old_release_does_not_release_the_sims_latch(tmp_path):
         alive[0] = False  # hangs
         rp.wait_until(lambda: reports[-1] is True, 'the sim latched on the lapse',
                       alive=sim.assert_alive)
-        assert life.transition(Transition.TRANSITION_CLEANUP)
-        count = len(reports)
-        assert life.transition(Transition.TRANSITION_CONFIGURE)
-        rp.wait_until(lambda: len(reports) > count, 'the report of the new configure',
-                      alive=sim.assert_alive)
+        count = reconfigure(life, reports, sim)
         time.sleep(1.5)  # the old false served to the new subscription, and refused
         assert reports[count:] == [True] * (len(reports) - count), reports
         assert 'from a writer not live' in sim.output()
         alive[0] = True
-        time.sleep(0.5)
-
-        def released():
-            writer.publish(Bool(data=False))
-            time.sleep(0.2)
-            return reports[-1] is False
-        rp.wait_until(released, "released by the live writer's false", alive=sim.assert_alive)
+        release_until_reported(writer, reports, sim, "released by the live writer's false")
     finally:
         if probe is not None:
             probe.close()
