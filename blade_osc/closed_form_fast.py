@@ -207,22 +207,24 @@ def _taylor_polynomials(q0, q1):
         keys = {key for c in a + b for key in c}
         ni = 1 + max(i for i, _ in keys)
         nj = 1 + max(j for _, j in keys)
-        # Dense table: row i * nj + j holds the coefficients of q0^i q1^j.
-        dense = np.zeros((ni * nj, 2 * (m + 2)))
+        # One row per monomial q0^i q1^j that occurs (85 of the 15 x 10 at degree 28).
+        monomials = sorted(keys)
+        rows = np.zeros((len(monomials), 2 * (m + 2)))
         for part, series_ in enumerate((a, b)):
             for k, c in enumerate(series_):
                 for (i, j), value in c.items():
-                    dense[i * nj + j, part * (m + 2) + k] = float(value)
-        table = _TAYLOR_TABLES[m] = (dense, (ni, nj))
-    dense, (ni, nj) = table
+                    rows[monomials.index((i, j)), part * (m + 2) + k] = float(value)
+        exponents = np.array(monomials).T
+        table = _TAYLOR_TABLES[m] = (rows, exponents[0], exponents[1], exponents.max() + 1)
+    rows, i_of, j_of, width = table
     n = q0.size
-    powers = np.empty((2, n, max(ni, nj)))
+    powers = np.empty((2, n, width))
     powers[:, :, 0] = 1.0
     powers[0, :, 1:] = q0[:, None]
     powers[1, :, 1:] = q1[:, None]
     np.cumprod(powers, axis=2, out=powers)
-    mono = (powers[0, :, :ni, None] * powers[1, :, None, :nj]).reshape(n, ni * nj)
-    return (mono @ dense).reshape(n, 2, m + 2)
+    mono = powers[0].take(i_of, axis=1) * powers[1].take(j_of, axis=1)
+    return (mono @ rows).reshape(n, 2, m + 2)
 
 
 class _KummerCells:
@@ -280,11 +282,12 @@ class _KummerCells:
         np.multiply(env, 4 * _EPS * G + tail, out=errs[0])
         np.multiply(env, 4 * _EPS * Gp + tail_p, out=errs[1])
         self.centers = centers
-        # Columns y1, y1', y2, y2' (the derivative series shifted down by one).
-        table = np.zeros((cells, m + 1, 4))
-        table[:, :, 0::2] = coef[:, :, :m + 1].transpose(0, 2, 1)
-        table[:, :m, 1::2] = (coef[:, :, 1:m + 1] * _POWERS[1:m + 1]).transpose(0, 2, 1)
-        self.table = table
+        # Row k: the coefficients of h^k; columns y1, y1', y2, y2' of cell 0, then of cell
+        # 1, ... (the derivative series shifted down by one).
+        table = np.zeros((m + 1, cells, 4))
+        table[:, :, 0::2] = coef[:, :, :m + 1].transpose(2, 0, 1)
+        table[:m, :, 1::2] = (coef[:, :, 1:m + 1] * _POWERS[1:m + 1]).transpose(2, 0, 1)
+        self.table = table.reshape(m + 1, cells * 4)
         self._B = None
 
     def cell_of(self, s):
@@ -308,14 +311,23 @@ class _KummerCells:
         """u (4, n) = y1, y1', y2, y2' at s from the cells `owner`; e (2, n) the value and
         derivative error bounds of the series."""
         m = _TAYLOR_DEGREE
+        n = s.size
         h = s - self.centers.take(owner)
-        # h^k as running products (the same products as a cumprod along k; this layout
-        # accumulates faster), one row of powers per point for the matmul.
-        powers = np.empty((m + 1, s.size))
+        # h^k by doubling (h^(k+j) = h^j h^k for the rows filled so far): five products
+        # instead of 27, with the same k - 1 roundings in each h^k as running products.
+        powers = np.empty((m + 1, n))
         powers[0] = 1.0
-        powers[1:] = h
-        np.multiply.accumulate(powers, axis=0, out=powers)
-        u = np.matmul(powers.T[:, None, :], self.table.take(owner, axis=0))[:, 0, :].T
+        powers[1] = h
+        k = 1
+        while k < m:
+            step = min(k, m - k)
+            np.multiply(powers[1:step + 1], powers[k], out=powers[k + 1:k + 1 + step])
+            k += step
+        # Every point's series in every cell's coefficients (one small matmul is cheaper
+        # than gathering each point's own cell's table), then each point's own cell.
+        cells = self.centers.size
+        every = (powers.T @ self.table).reshape(n * cells, 4)
+        u = every.take(np.arange(n) * cells + owner, axis=0).T
         return u, self.errs.take(owner, axis=1)
 
 
@@ -447,23 +459,22 @@ class _WeberFast:
         c1 = X0 * (abs(a2p) + abs(a1p)) + X0p * (abs(a1) + abs(a2))
         c2 = X0 * ed0 + X0p * ev0
         defect = float(cells.defect[a])
-        # (Row by row below: on these short arrays a broadcasting or strided 2-D operation
-        # costs two or three contiguous 1-D ones.)
-        Y_Yp = np.array([[k1, 0, k2, 0], [0, k1, 0, k2]]) @ u
-        Y, Yp = Y_Yp
-        # The magnitudes and the s0 error terms, both from |u|: one product.
-        from_au = np.array([[m1, 0, m2, 0], [0, m1, 0, m2],
+        # x = e^{-At/2} Y and v = e^{-At/2} (sigma r Y' - (A/2) Y) are linear in u, and the
+        # magnitudes of their terms and the s0 error terms linear in |u|: two products give
+        # them all (on these short arrays each numpy call costs more than its arithmetic).
+        # Rows from u: Y', Y, e^{At/2} v; from |u|: the magnitudes of Y and of e^{At/2} v,
+        # the s0 terms of the errors of Y and Y'.
+        half_A, sigma_r = A / 2, sigma * r
+        from_u = np.array([[0, k1, 0, k2], [k1, 0, k2, 0],
+                           [-half_A * k1, sigma_r * k1, -half_A * k2, sigma_r * k2]]) @ u
+        from_au = np.array([[m1, 0, m2, 0], [half_A * m1, r * m1, half_A * m2, r * m2],
                             [c2, 0, c2, 0], [0, c2, 0, c2]]) @ au
-        mY, mYp = from_au[:2]
-        eY, eYp = e * c1 + from_au[2:] + defect * np.abs(Y_Yp)
+        eY_eYp = e * c1 + from_au[2:] + defect * np.abs(from_u[1::-1])
         log_decay = -A * t / 2
         decay = np.exp(log_decay)
-        x = decay * Y
-        v = decay * (sigma * r * Yp - A / 2 * Y)
-        err_x = decay * eY
-        err_v = decay * (r * eYp + A / 2 * eY)
-        mag_x = decay * mY
-        mag_v = decay * (r * mYp + A / 2 * mY)
+        x, v = from_u[1:] * decay
+        mag_x, mag_v = from_au[:2] * decay
+        err_x, err_v = (np.array([[1, 0], [half_A, r]]) @ eY_eYp) * decay
         # The solution's coefficients at the edges, one row per basis row y1, y1', y2, y2'.
         K_edges = np.exp(-A * t_edges / 2) * np.array([[k1], [k1], [k2], [k2]])
         if forced:
