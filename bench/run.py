@@ -352,7 +352,8 @@ def bench_batch(short: bool) -> dict:
             chosen = (rtol, float(np.max(np.abs(solution.y[1][::100] - x_ref))))
             if chosen[1] <= sim_error:
                 break
-        peers[method] = {'rtol': chosen[0], 'error': chosen[1], 'equal_error': chosen[1] <= sim_error}
+        peers[method] = {'rtol': chosen[0], 'error': chosen[1],
+                         'equal_error': chosen[1] <= sim_error}
 
     # Timed in turns, so that a slow spell of this VM (its speed drifts by tens
     # of % over minutes) falls on every contender alike. Each turn times a
@@ -405,7 +406,8 @@ def main(argv=None) -> int:
     print(f'   the same with realtime_priority {RT_PRIORITY} (SCHED_FIFO, the floor too)',
           flush=True)
     rtf_fifo = bench_max_rtf(args.short, RT_PRIORITY)
-    print(f'   the same with max_wakeup_rate {SLOW_WAKEUPS:g} (the floors at its period)', flush=True)
+    print(f'   the same with max_wakeup_rate {SLOW_WAKEUPS:g} (the floors at its period)',
+          flush=True)
     rtf_slow = bench_max_rtf(args.short, max_wakeup_rate=SLOW_WAKEUPS)
     print('3. batch integration', flush=True)
     batch = bench_batch(args.short)

@@ -16,7 +16,8 @@ Topics (relative names, so a namespace or remapping moves them together):
   publishes   joint_states     sensor_msgs/JointState     rotor_joint, bead_joint, lift_joint
               reaction_wrench  geometry_msgs/WrenchStamped frame `bead`: force (0, R_y, R_z)
               /clock           rosgraph_msgs/Clock         when publish_clock
-              /diagnostics     diagnostic_msgs/DiagnosticArray  diagnostics_rate Hz and on a level change
+              /diagnostics     diagnostic_msgs/DiagnosticArray  diagnostics_rate Hz, and on
+                               a change of level
               ~/interlocked    std_msgs/Bool  transient local, depth 1: whether the sim is
                                obeying an interlock now, from configure on, on every change and
                                in every lifecycle state (a restarted monitor takes over a latch

@@ -417,7 +417,8 @@ def test_on_a_hub_in_free_fall_nothing_slides():
     assert math.tan(p.incline) < p.friction_static
     assert trajectory.t_exit is None and trajectory.R_z[0] == 0.0
     assert np.all(trajectory.x == p.x0) and np.all(trajectory.xdot == 0.0)
-    assert np.min(trajectory.R_z) == 0.0 and np.max(trajectory.R_z) > 1.9 * p.gravity * math.cos(0.2)
+    assert np.min(trajectory.R_z) == 0.0
+    assert np.max(trajectory.R_z) > 1.9 * p.gravity * math.cos(0.2)
 
 
 # -- the coupled shaft -------------------------------------------------------------
