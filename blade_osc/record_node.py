@@ -29,6 +29,7 @@ use_loopback_profile()  # the hard rule: DDS on loopback before rclpy is even im
 
 import rclpy  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
+from rclpy.impl.implementation_singleton import rclpy_implementation  # noqa: E402
 import rclpy.task  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -40,6 +41,7 @@ from .record import DEFAULT_TOPICS, BagWriter, qos  # noqa: E402
 
 DISCOVERY_PERIOD = 0.1  # s (steady): how often to look for the topics not yet subscribed
 HISTORY_DEPTH = 10000  # messages the reader queues while this process is busy (~10 s at 1 kHz)
+RCLError = rclpy_implementation.RCLError
 
 
 def message_class(msgtype: str):
@@ -52,7 +54,7 @@ class RecordNode(Node):
     def __init__(self, output: Path, topics, **kwargs):
         super().__init__('blade_record', **kwargs)
         # Once each, in the order given: `joint_states /joint_states` is one topic.
-        self.topics = list(dict.fromkeys(self.resolve_topic_name(topic) for topic in topics))
+        self.topics = list(dict.fromkeys(self._resolve(topic) for topic in topics))
         self.bag = BagWriter(output)  # last: nothing after it may fail and leave it open
         self.pending = list(self.topics)  # not subscribed yet
         self.received = 0
@@ -88,6 +90,13 @@ class RecordNode(Node):
             self.get_logger().info(f'subscribed to {topic} ({msgtype})')
         if not self.pending:
             self.discovery.cancel()
+
+    def _resolve(self, topic: str) -> str:
+        try:
+            return self.resolve_topic_name(topic)
+        except RCLError as error:  # rcl's reason, e.g. a character a name may not hold
+            raise ValueError(f'{topic!r} is not a valid topic name: '
+                             f'{str(error).split(", at ")[0]}') from None
 
     def _write(self, topic: str, cdr: bytes) -> None:
         self.bag.write(topic, self.get_clock().now().nanoseconds, cdr)
@@ -143,7 +152,11 @@ def main(args=None):
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node = executor = None
     try:
-        node = RecordNode(options.output, options.topics)
+        try:
+            node = RecordNode(options.output, options.topics)
+        except ValueError as error:  # a bad topic name: refused before the bag exists
+            print(f'record: {error}', file=sys.stderr)
+            raise SystemExit(2) from None
         # The EventsExecutor: per message it costs a fraction of what the
         # SingleThreadedExecutor's wait-set rebuild does, which capped this
         # recorder at about 1600 messages/s (measured, README: Soak).

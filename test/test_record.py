@@ -28,6 +28,18 @@ def test_existing_output_is_refused(tmp_path):
     assert result.returncode == 2 and 'exists already' in result.stderr, result.stderr
 
 
+@needs_rclpy
+def test_a_bad_topic_name_is_refused_before_the_bag_exists(tmp_path):
+    """A name rcl cannot resolve ended the recorder in an RCLError traceback (rc 1)."""
+    bag = tmp_path / 'bag'
+    result = subprocess.run([sys.executable, '-m', 'blade_osc.record_node', '-o', str(bag),
+                             'joint_states', 'bad topic!'],
+                            capture_output=True, text=True, timeout=120, cwd=rp.REPO)
+    assert result.returncode == 2, result.stderr
+    assert "record: 'bad topic!' is not a valid topic name" in result.stderr, result.stderr
+    assert 'Traceback' not in result.stderr and not bag.exists()
+
+
 def raw_messages(bag):
     """topic -> [(bag timestamp ns, CDR bytes)], read with rosbags' Reader."""
     found = {}
