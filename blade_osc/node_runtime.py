@@ -303,6 +303,16 @@ def spin(executor, stop_requested=lambda: False) -> None:
 
 
 def run_node(node_class, args=None, executor: str | None = None) -> int:
+    argv = sys.argv if args is None else args
+    # -h/--help among the arguments before --ros-args: print the executable's
+    # module docstring (its topics, parameters and services) and exit 0 instead
+    # of starting a node, as a command-line tool does; rcl would ignore the flag.
+    own = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
+    if '-h' in own or '--help' in own:
+        print(sys.modules[node_class.__module__].__doc__ or node_class.__name__)
+        print('ROS arguments go after --ros-args: -p name:=value, --params-file FILE, '
+              '-r __ns:=/rig1 (ros2 run blade_osc <executable> --ros-args ...).')
+        raise SystemExit(0)  # not a return: a caller's "ran to its end" check would fail
     use_loopback_profile()
     import os
     import signal

@@ -1240,6 +1240,21 @@ def test_a_params_file_shared_with_the_governor_and_player_starts_every_node(sim
     assert codes == [0, 0], [node.output()[-2000:] for node in nodes]
 
 
+@pytest.mark.parametrize('module, first_line', [
+    ('sim_node', 'blade_sim: the rig in real time over ROS 2'),
+    ('monitor_node', "blade_monitor: the rig's safety monitor over ROS 2"),
+    ('governor_node', 'blade_governor: spins the shaft down'),
+])
+def test_help_prints_the_executable_docstring_and_starts_no_node(module, first_line):
+    """`sim --help` used to ignore the flag and start a node (rcl ignores it)."""
+    result = subprocess.run([sys.executable, '-m', f'blade_osc.{module}', '--help'],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.startswith(first_line), result.stdout[:200]
+    assert '--ros-args' in result.stdout
+    assert '[INFO]' not in result.stderr + result.stdout, result.stderr[-2000:]
+
+
 def test_bad_configurations_refuse_to_start_naming_the_problem(sims, tmp_path):
     sims.stop()  # none of these may meet a running sim
     cases = {
