@@ -3,8 +3,9 @@
 The data_files below are what `ros2 run` and `ros2 launch` look for on a full
 ROS 2 install: the ament index marker, package.xml, launch files and config.
 Runtime dependencies are listed in package.xml (rosdep) and pinned for the
-pip-only set-up in requirements.txt; install_requires stays empty so that a
-colcon build never pulls rclpy from PyPI over a system ROS installation.
+pip-only set-up in requirements.txt; install_requires holds only setuptools (as
+ros2 pkg create writes it) so that a colcon build never pulls rclpy from PyPI over
+a system ROS installation.
 """
 from glob import glob
 

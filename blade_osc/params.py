@@ -187,9 +187,11 @@ def starting_law_problem(params: RigParams, max_brake_torque: float,
     if abs(params.brake_torque) > max_brake_torque:
         return (f'brake_torque = {params.brake_torque:g} N*m: the starting command must '
                 f'satisfy |brake_torque| <= max_brake_torque = {max_brake_torque:g} N*m (to '
-                'change both, raise max_brake_torque first or set both in one atomic call)')
+                'change both one at a time, raise max_brake_torque before brake_torque, or lower '
+                'brake_torque before max_brake_torque; or set both in one atomic call)')
     if params.omega0 > max_omega:
         return (f'omega0 = {params.omega0:g} rad/s: the starting speed must satisfy '
-                f'omega0 <= max_omega = {max_omega:g} rad/s (to change both, raise max_omega '
-                'first or set both in one atomic call)')
+                f'omega0 <= max_omega = {max_omega:g} rad/s (to change both one at a time, raise '
+                'max_omega before omega0, or lower omega0 before max_omega; or set both in one '
+                'atomic call)')
     return None

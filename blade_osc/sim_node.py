@@ -572,8 +572,11 @@ class SimRig(Entities):
             # Latched, not just held while it is gone: a monitor back (restarted, or one
             # that hung and resumed) takes the latch over from ~/interlocked, as after
             # any latch, and its ~/reset releases it; nothing releases it unseen.
-            self._latch_on_loss(f'the monitor is gone (no writer on {topic} asserted its '
-                                f'liveliness within interlock_lease = {self.interlock_lease:g} s)')
+            # Either way round: DDS may report a writer that left (an exit) as not alive
+            # before it reports it unmatched, well within the lease.
+            self._latch_on_loss(f'the monitor is gone (no live writer on {topic}: it left, or '
+                                'did not assert its liveliness within interlock_lease = '
+                                f'{self.interlock_lease:g} s)')
         else:
             self.get_logger().error(f'the monitor is gone (no writer on {topic}): nothing '
                                     'interlocks the rig until one is back (interlock_lease 0)')
