@@ -245,16 +245,18 @@ def stop_processes(children: dict) -> set[str]:
     return interrupted
 
 
-def bag_peaks(bag: Path) -> tuple[float, float]:
-    """Peak |x| and |R_y| of every recorded sample."""
+def bag_summary(bag: Path) -> tuple[float, float, float]:
+    """Peak |x| and |R_y| of every recorded sample, and the sim time of the last
+    joint_states (its stamp), s."""
     from .record import read_bag
-    peak_x = peak_r_y = 0.0
+    peak_x = peak_r_y = t_last = 0.0
     for topic, _, _, msg in read_bag(bag, ['/joint_states', '/reaction_wrench']):
         if topic == '/joint_states':
             peak_x = max(peak_x, abs(msg.position[1]))
+            t_last = max(t_last, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
         else:
             peak_r_y = max(peak_r_y, abs(msg.wrench.force.y))
-    return peak_x, peak_r_y
+    return peak_x, peak_r_y, t_last
 
 
 def run_label(args) -> str:
@@ -345,12 +347,16 @@ def main(argv=None) -> int:
     print()
     print(watcher.status_line())
     t_exit = watcher.t_end_stop or 'none (the bead stayed on the rod)'
-    # The console's best-effort view may miss samples; the bag has them all.
-    peak_x, peak_r_y = ((watcher.peak_x, watcher.peak_r_y) if args.no_record
-                        else bag_peaks(args.output / 'bag'))
+    # The console's best-effort view may miss samples; the bag has them all, and
+    # after a Ctrl-C more of them than the console saw (the sim runs on while the
+    # recorder drains): the summary's time and peaks are then the bag's.
+    sim_time, peak_x, peak_r_y = watcher.t, watcher.peak_x, watcher.peak_r_y
+    if not args.no_record:
+        peak_x, peak_r_y, recorded = bag_summary(args.output / 'bag')
+        sim_time = max(sim_time, recorded)
     level = ('none (no monitor)' if args.no_monitor
              else LEVEL_NAMES.get(watcher.worst_level, '?'))
-    print(f'summary: {run_label(args)}, sim time {watcher.t:.3f} s, bead reached the end stop at '
+    print(f'summary: {run_label(args)}, sim time {sim_time:.3f} s, bead reached the end stop at '
           f't = {t_exit}, peak |x| = {peak_x:.4f} m, peak |R_y| = {peak_r_y:.3f} N, '
           f'worst monitor level {level}')
     if not args.no_record:

@@ -83,6 +83,37 @@ def test_rig_runs_transient_iv_records_it_and_draws_it(tmp_path):
     assert (run / 'figure.png').read_bytes()[:8] == PNG_SIGNATURE
 
 
+def test_bag_summary_gives_the_peaks_and_the_last_samples_time(tmp_path):
+    """What the summary prints when recording: after a Ctrl-C the recorder drains
+    while the sim runs on, so the bag ends later than the console's view, and the
+    summary's sim time used to be the console's (7.66 s) beside the bag's peaks
+    (to 8.75 s). It now takes the later of the two; the run above checks the line."""
+    from blade_osc.record import BagWriter, qos, typestore
+    from blade_osc.rig import bag_summary
+    types = typestore()
+    JointState = types.types['sensor_msgs/msg/JointState']
+    Header, Time = types.types['std_msgs/msg/Header'], types.types['builtin_interfaces/msg/Time']
+    Wrench = types.types['geometry_msgs/msg/WrenchStamped']
+    bag = BagWriter(tmp_path / 'bag')
+    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState', [qos(True, False)])
+    bag.add_topic('/reaction_wrench', 'geometry_msgs/msg/WrenchStamped', [qos(True, False)])
+    for k, (x, r_y) in enumerate([(0.1, 2.0), (-0.7, -6.5), (0.3, 1.0)]):
+        header = Header(stamp=Time(sec=8, nanosec=k * 370_000_000), frame_id='')
+        joints = JointState(header=header, name=['rotor_joint', 'bead_joint', 'lift_joint'],
+                            position=np.array([0.0, x, 0.0]), velocity=np.zeros(3),
+                            effort=np.zeros(3))
+        vector = types.types['geometry_msgs/msg/Vector3']
+        wrench = Wrench(header=header, wrench=types.types['geometry_msgs/msg/Wrench'](
+            force=vector(x=0.0, y=r_y, z=0.0), torque=vector(x=0.0, y=0.0, z=0.0)))
+        bag.write('/joint_states', k, types.serialize_cdr(joints, 'sensor_msgs/msg/JointState'))
+        bag.write('/reaction_wrench', k,
+                  types.serialize_cdr(wrench, 'geometry_msgs/msg/WrenchStamped'))
+    bag.close()
+    peak_x, peak_r_y, t_last = bag_summary(tmp_path / 'bag')
+    assert (peak_x, peak_r_y) == (0.7, 6.5)
+    assert t_last == pytest.approx(8.74)
+
+
 def test_rig_refuses_an_existing_run_directory(tmp_path):
     (tmp_path / 'run').mkdir()
     code, output, _ = run_rig(tmp_path, '--duration', '1', timeout=60)
