@@ -329,7 +329,8 @@ def run_node(node_class, args=None, executor: str | None = None) -> int:
     try:
         rclpy.init(args=sys.argv if args is None else args,
                    signal_handler_options=SignalHandlerOptions.NO)
-    except rclpy_implementation.RCLError as error:  # e.g. a -p rule rcl cannot parse
+    except (rclpy_implementation.RCLError,  # e.g. a -p rule rcl cannot parse
+            rclpy_implementation.UnknownROSArgsError) as error:  # e.g. --ros-args --help
         print(f'{node_class.__name__}: bad ROS arguments: {error}', file=sys.stderr)
         return 2
     for signal_number in (signal.SIGINT, signal.SIGTERM):

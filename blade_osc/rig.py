@@ -246,8 +246,8 @@ def stop_processes(children: dict) -> set[str]:
 
 
 def bag_summary(bag: Path) -> tuple[float, float, float]:
-    """Peak |x| and |R_y| of every recorded sample, and the sim time of the last
-    joint_states (its stamp), s."""
+    """Peak |x| and |R_y| of every recorded sample, and the latest joint_states
+    stamp (sim time, s)."""
     from .record import read_bag
     peak_x = peak_r_y = t_last = 0.0
     for topic, _, _, msg in read_bag(bag, ['/joint_states', '/reaction_wrench']):
@@ -353,7 +353,8 @@ def main(argv=None) -> int:
     sim_time, peak_x, peak_r_y = watcher.t, watcher.peak_x, watcher.peak_r_y
     if not args.no_record:
         peak_x, peak_r_y, recorded = bag_summary(args.output / 'bag')
-        sim_time = max(sim_time, recorded)
+        if math.isnan(sim_time) or recorded > sim_time:  # NaN: the console saw no sample
+            sim_time = recorded
     level = ('none (no monitor)' if args.no_monitor
              else LEVEL_NAMES.get(watcher.worst_level, '?'))
     print(f'summary: {run_label(args)}, sim time {sim_time:.3f} s, bead reached the end stop at '

@@ -94,6 +94,7 @@ def test_bag_summary_gives_the_peaks_and_the_last_samples_time(tmp_path):
     JointState = types.types['sensor_msgs/msg/JointState']
     Header, Time = types.types['std_msgs/msg/Header'], types.types['builtin_interfaces/msg/Time']
     Wrench = types.types['geometry_msgs/msg/WrenchStamped']
+    vector = types.types['geometry_msgs/msg/Vector3']
     bag = BagWriter(tmp_path / 'bag')
     bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState', [qos(True, False)])
     bag.add_topic('/reaction_wrench', 'geometry_msgs/msg/WrenchStamped', [qos(True, False)])
@@ -102,7 +103,6 @@ def test_bag_summary_gives_the_peaks_and_the_last_samples_time(tmp_path):
         joints = JointState(header=header, name=['rotor_joint', 'bead_joint', 'lift_joint'],
                             position=np.array([0.0, x, 0.0]), velocity=np.zeros(3),
                             effort=np.zeros(3))
-        vector = types.types['geometry_msgs/msg/Vector3']
         wrench = Wrench(header=header, wrench=types.types['geometry_msgs/msg/Wrench'](
             force=vector(x=0.0, y=r_y, z=0.0), torque=vector(x=0.0, y=0.0, z=0.0)))
         bag.write('/joint_states', k, types.serialize_cdr(joints, 'sensor_msgs/msg/JointState'))

@@ -1248,7 +1248,7 @@ def test_a_params_file_shared_with_the_governor_and_player_starts_every_node(sim
 def test_help_prints_the_executable_docstring_and_starts_no_node(module, first_line):
     """`sim --help` used to ignore the flag and start a node (rcl ignores it)."""
     result = subprocess.run([sys.executable, '-m', f'blade_osc.{module}', '--help'],
-                            capture_output=True, text=True, timeout=60)
+                            capture_output=True, text=True, timeout=60, cwd=REPO)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.startswith(first_line), result.stdout[:200]
     assert '--ros-args' in result.stdout
@@ -1269,6 +1269,8 @@ def test_bad_configurations_refuse_to_start_naming_the_problem(sims, tmp_path):
         # rcl cannot parse an empty value: the topic's "" (none) needs quotes
         'unparsable_rule': (None, ['-p', 'interlock_topic:='],
                             ['bad ROS arguments', 'interlock_topic:=']),
+        # an argument rcl does not know (UnknownROSArgsError, no RCLError): a traceback before
+        'unknown_ros_argument': (None, ['--help'], ['bad ROS arguments', '--help']),
     }
     processes = {name: _start_refused(tmp_path, name, text, extra)
                  for name, (text, extra, _) in cases.items()}
