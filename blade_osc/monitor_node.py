@@ -39,27 +39,35 @@ from __future__ import annotations
 
 import time
 
-import rclpy
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import SetParametersResult
-from rclpy.duration import Duration
-from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidTopicNameException
-from rclpy.lifecycle import LifecycleNode
-from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64, UInt32
-from std_srvs.srv import Trigger
+from .dds import use_loopback_profile
 
-from .node_runtime import (ConfigError, Entities, Managed, declare_checked,
-                           rig_parameter_specs, run_node, tool_parameter_names)
-from .params import ALL_FIELDS
-from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor
-from .scenarios import config_dir, read_ros_parameters
-from .sim_node import HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS
+# The hard rule: DDS on loopback, and on Fast DDS whatever RMW_IMPLEMENTATION
+# says, before rclpy is even imported (rcl checks that variable on import).
+use_loopback_profile()
+
+import rclpy  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rcl_interfaces.msg import SetParametersResult  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.event_handler import SubscriptionEventCallbacks  # noqa: E402
+from rclpy.exceptions import InvalidTopicNameException  # noqa: E402
+from rclpy.lifecycle import LifecycleNode  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import (  # noqa: E402
+    DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy)
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Bool, Float64, UInt32  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from .node_runtime import (  # noqa: E402
+    ConfigError, Entities, Managed, declare_checked, rig_parameter_specs, run_node,
+    tool_parameter_names)
+from .params import ALL_FIELDS  # noqa: E402
+from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor  # noqa: E402
+from .scenarios import config_dir, read_ros_parameters  # noqa: E402
+from .sim_node import HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS  # noqa: E402
 
 NODE_NAME = 'blade_monitor'
 # The node's own parameters besides MonitorConfig's: (default, description, bounds, read-only).

@@ -38,34 +38,39 @@ import threading
 import time
 import traceback
 
-import rclpy
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import SetParametersResult
-from rclpy.duration import Duration
-from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.exceptions import InvalidTopicNameException
-from rclpy.lifecycle import LifecycleNode
-from rclpy.node import Node
-from rclpy.qos import (DurabilityPolicy, LivelinessPolicy, QoSPolicyKind, QoSProfile,
-                       ReliabilityPolicy)
-from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64, UInt32
-from std_srvs.srv import SetBool, Trigger
-from visualization_msgs.msg import MarkerArray
+from .dds import package_profile_in_use, use_loopback_profile
 
-from .cdr_template import CdrTemplate
-from .dds import package_profile_in_use
-from .emulator import END_STOPS, Emulator, Faults, Limits
-from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometry
-from .node_runtime import (ConfigError, Entities, Managed, WakeupThread, declare_checked,
-                           rig_parameter_specs, run_node, tool_parameter_names,
-                           use_realtime_priority)
-from .pacing import Pacer
-from .params import ALL_FIELDS, RigParams, starting_law_problem
-from .scenarios import config_dir, read_ros_parameters
+# The hard rule: DDS on loopback, and on Fast DDS whatever RMW_IMPLEMENTATION
+# says, before rclpy is even imported (rcl checks that variable on import).
+use_loopback_profile()
+
+import rclpy  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rcl_interfaces.msg import SetParametersResult  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.event_handler import SubscriptionEventCallbacks  # noqa: E402
+from rclpy.exceptions import InvalidTopicNameException  # noqa: E402
+from rclpy.lifecycle import LifecycleNode  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import (  # noqa: E402
+    DurabilityPolicy, LivelinessPolicy, QoSPolicyKind, QoSProfile, ReliabilityPolicy)
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Bool, Float64, UInt32  # noqa: E402
+from std_srvs.srv import SetBool, Trigger  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
+from .cdr_template import CdrTemplate  # noqa: E402
+from .emulator import END_STOPS, Emulator, Faults, Limits  # noqa: E402
+from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometry  # noqa: E402
+from .node_runtime import (  # noqa: E402
+    ConfigError, Entities, Managed, WakeupThread, declare_checked, rig_parameter_specs,
+    run_node, tool_parameter_names, use_realtime_priority)
+from .pacing import Pacer  # noqa: E402
+from .params import ALL_FIELDS, RigParams, starting_law_problem  # noqa: E402
+from .scenarios import config_dir, read_ros_parameters  # noqa: E402
 
 JOINT_NAMES = ['rotor_joint', 'bead_joint', 'lift_joint']
 HARDWARE_ID = 'blade_rig'

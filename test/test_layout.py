@@ -424,6 +424,22 @@ def test_use_loopback_profile_overrides_what_would_leave_loopback(user, applied)
     assert not set(OVERRIDING) & set(environ)
 
 
+@pytest.mark.parametrize('module', ['sim_node', 'monitor_node', 'governor_node', 'player_node',
+                                    'record_node'])
+def test_an_executable_module_takes_fast_dds_before_rclpy_is_imported(module):
+    """rcl checks RMW_IMPLEMENTATION when rclpy is imported (exit 102 if that rmw is
+    not the one loaded; on a full install with it present, the node would run on it,
+    away from the loopback profile): sim_node and monitor_node imported rclpy before
+    they called use_loopback_profile(), and exited 102 under rmw_cyclonedds_cpp."""
+    environ = dict(os.environ, RMW_IMPLEMENTATION='rmw_cyclonedds_cpp')
+    script = (f'import os, blade_osc.{module}, rclpy; '
+              "print(os.environ['RMW_IMPLEMENTATION'], rclpy.get_rmw_implementation_identifier())")
+    result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                            env=environ, timeout=60, cwd=REPO)
+    assert result.returncode == 0, (result.returncode, result.stderr[-2000:])
+    assert result.stdout.split() == ['rmw_fastrtps_cpp', 'rmw_fastrtps_cpp'], result.stdout
+
+
 def test_package_profile_in_use_is_the_package_profile_by_its_real_path():
     from blade_osc.dds import PROFILE, package_profile_in_use, use_loopback_profile
     assert package_profile_in_use({'FASTRTPS_DEFAULT_PROFILES_FILE': str(PROFILE)})
