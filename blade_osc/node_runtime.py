@@ -107,6 +107,28 @@ class Managed:
     active = False
     _entities = ()
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # A ChangeState request by an id with no transition from the current
+        # state (a raw request: `ros2 lifecycle set` checks first) raises
+        # RCLError inside rclpy 7.1.6's service callback, which ended the
+        # process (ros2/rclpy#1209, fixed upstream after these wheels). The
+        # state has not changed when it raises: answer success false instead.
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+        service = self._service_change_state
+        change_state = service.callback
+
+        def refuse_unknown_transitions(request, response):
+            try:
+                return change_state(request, response)
+            except rclpy_implementation.RCLError as error:
+                self.get_logger().warning(
+                    f'change_state refused: transition id {request.transition.id} is not '
+                    f'available from {self._state_machine.current_state[1]} ({error})')
+                response.success = False
+                return response
+        service.callback = refuse_unknown_transitions
+
     def _publisher(self, *args):
         # Publishes only while active (rclpy enables it in on_activate).
         return self._own(self.create_lifecycle_publisher(*args))

@@ -106,6 +106,11 @@ def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
         life.wait_for_services(sim)
         assert life.state() == 'unconfigured'
         assert probe.node.count_publishers('/joint_states') == 0
+        # An id with no transition from here: rclpy 7.1.6 raised inside the
+        # service and the process ended (ros2/rclpy#1209); now refused.
+        assert not life.transition(Transition.TRANSITION_ACTIVATE)
+        sim.assert_alive()
+        assert life.state() == 'unconfigured'
 
         assert life.transition(Transition.TRANSITION_CONFIGURE)
         assert life.state() == 'inactive'
