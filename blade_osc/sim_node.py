@@ -495,7 +495,12 @@ class SimRig(Entities):
             elif change.name == 'fault_seed':
                 self.faults.reseed(change.value)
         if any(change.name.startswith('fault_') for change in changes):
-            self.get_logger().warning(f'fault injection: {self.faults.active()}')
+            active = self.faults.active()
+            # WARN while faults are injected; their end is news, not a warning.
+            if active == 'none':
+                self.get_logger().info('fault injection: none (ended)')
+            else:
+                self.get_logger().warning(f'fault injection: {active}')
             self._publish_diagnostics()
 
     # -- commands -----------------------------------------------------------
