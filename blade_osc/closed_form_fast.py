@@ -204,16 +204,14 @@ def _taylor_polynomials(q0, q1):
             return c
         one = Fraction(1)
         a, b = series({(0, 0): one}, {}), series({}, {(0, 0): one})
-        keys = {key for c in a + b for key in c}
-        ni = 1 + max(i for i, _ in keys)
-        nj = 1 + max(j for _, j in keys)
         # One row per monomial q0^i q1^j that occurs (85 of the 15 x 10 at degree 28).
-        monomials = sorted(keys)
+        monomials = sorted({key for c in a + b for key in c})
+        row_of = {key: row for row, key in enumerate(monomials)}
         rows = np.zeros((len(monomials), 2 * (m + 2)))
         for part, series_ in enumerate((a, b)):
             for k, c in enumerate(series_):
-                for (i, j), value in c.items():
-                    rows[monomials.index((i, j)), part * (m + 2) + k] = float(value)
+                for key, value in c.items():
+                    rows[row_of[key], part * (m + 2) + k] = float(value)
         exponents = np.array(monomials).T
         table = _TAYLOR_TABLES[m] = (rows, exponents[0], exponents[1], exponents.max() + 1)
     rows, i_of, j_of, width = table

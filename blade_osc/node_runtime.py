@@ -349,7 +349,7 @@ def run_node(node_class, args=None, executor: str | None = None) -> int:
     # that is already shut down; rclpy's own handler would do both.
     stop = []
     try:
-        rclpy.init(args=sys.argv if args is None else args,
+        rclpy.init(args=argv,
                    signal_handler_options=SignalHandlerOptions.NO)
     except (rclpy_implementation.RCLError,  # e.g. a -p rule rcl cannot parse
             rclpy_implementation.UnknownROSArgsError) as error:  # e.g. --ros-args --help

@@ -41,7 +41,6 @@ from .record import DEFAULT_TOPICS, BagWriter, qos  # noqa: E402
 
 DISCOVERY_PERIOD = 0.1  # s (steady): how often to look for the topics not yet subscribed
 HISTORY_DEPTH = 10000  # messages the reader queues while this process is busy (~10 s at 1 kHz)
-RCLError = rclpy_implementation.RCLError
 
 
 def message_class(msgtype: str):
@@ -94,7 +93,8 @@ class RecordNode(Node):
     def _resolve(self, topic: str) -> str:
         try:
             return self.resolve_topic_name(topic)
-        except RCLError as error:  # rcl's reason, e.g. a character a name may not hold
+        except rclpy_implementation.RCLError as error:
+            # With rcl's reason, e.g. a character a name may not hold.
             raise ValueError(f'{topic!r} is not a valid topic name: '
                              f'{str(error).split(", at ")[0]}') from None
 
