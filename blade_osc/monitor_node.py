@@ -3,8 +3,9 @@
 A thin adapter: the levels, the interlock and the forecast are in safety.py.
 The same node as a lifecycle node: executable `monitor_lifecycle` (README: Managed bring-up).
 
-Topics (relative names, like the simulator's; reliable, depth 10):
-  subscribes  joint_states     sensor_msgs/JointState      the state (rotor, bead, lift joints)
+Topics (relative names, like the simulator's; reliable, depth 10 unless said):
+  subscribes  joint_states     sensor_msgs/JointState      the state (rotor, bead, lift joints);
+                               depth 1000, as is reaction_wrench
               reaction_wrench  geometry_msgs/WrenchStamped R_y = force.y
               brake_torque     std_msgs/Float64            commands, for the forecast's omega law
               omega_cmd        std_msgs/Float64
@@ -67,7 +68,7 @@ from .node_runtime import (  # noqa: E402
 from .params import ALL_FIELDS  # noqa: E402
 from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor  # noqa: E402
 from .scenarios import config_dir, read_ros_parameters  # noqa: E402
-from .sim_node import HARDWARE_ID, JOINT_NAMES, STRUCTURAL_FIELDS  # noqa: E402
+from .sim_node import HARDWARE_ID, JOINT_NAMES, STREAM_DEPTH, STRUCTURAL_FIELDS  # noqa: E402
 
 NODE_NAME = 'blade_monitor'
 # The node's own parameters besides MonitorConfig's: (default, description, bounds, read-only).
@@ -142,9 +143,13 @@ class MonitorSteps(Entities):
         self.interlock_pub = self._publisher(Bool, '~/interlock', heartbeat)
         self.brake_pub = self._publisher(Float64, 'brake_torque', reliable)
         own = self._own
-        own(self.create_subscription(JointState, 'joint_states', self._on_joint_states, reliable))
-        own(self.create_subscription(WrenchStamped, 'reaction_wrench', self._on_reaction,
-                                     reliable))
+        # Every sample is checked, also after the OS stalls this process: with
+        # depth 10 (0.1 s at publish_rate 100 Hz) a stall lost the oldest
+        # samples, counted as missed though the sim sent them (seen in a full
+        # test run). 1000 is the sim's own history (STREAM_DEPTH).
+        stream = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        own(self.create_subscription(JointState, 'joint_states', self._on_joint_states, stream))
+        own(self.create_subscription(WrenchStamped, 'reaction_wrench', self._on_reaction, stream))
         own(self.create_subscription(Float64, 'brake_torque',
                                      lambda msg: self._on_command('brake_torque', msg.data),
                                      reliable))
@@ -195,7 +200,6 @@ class MonitorSteps(Entities):
         self._timers_made = []
         self.active = False
         self.get_logger().info('monitor inactive: nothing assessed or published')
-
 
     # -- parameters -------------------------------------------------------
     def _declare_all(self) -> None:

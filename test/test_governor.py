@@ -249,11 +249,19 @@ def test_governor_node_started_near_the_goal_lands_on_it(tmp_path):
             'governor_node', ['--ros-args', '-p', 'direction:=up', '-p', 'omega_goal:=3.02'],
             tmp_path / 'governor.log'))
         node = probe.node
+        # Subscribers: the governor's and this probe's on joint_states, the
+        # sim's and this probe's on brake_torque.
         rp.wait_until(lambda: node.count_subscribers('/joint_states') >= 2
-                      and node.count_subscribers('/brake_torque') >= 1
+                      and node.count_subscribers('/brake_torque') >= 2
                       and probe.subscriptions['/brake_torque'].get_publisher_count() >= 1,
                       'the governor and the sim to connect', rp.STARTUP_TIMEOUT,
                       alive=processes.assert_alive)
+        # The probe's reader has matched the governor's writer, but the
+        # writer matches the reader only when its own process hears of it,
+        # and the run's few commands come within ~40 ms of the unpause:
+        # once (a full CI run) the probe got none. The writer's match cannot
+        # be seen from here, so give it a second.
+        time.sleep(1.0)
         probe.unpause_sim()
         assert governor.wait(timeout=60) == 0, governor.output()
         time.sleep(0.5)  # samples after the governor's last command

@@ -444,10 +444,8 @@ def test_samples_the_monitor_never_got_are_counted_and_warn(probe, tmp_path):
         assert periods == sorted(set(periods)), 'the probe missed or reordered samples'
         missing = periods[-1] - periods[0] + 1 - len(periods)
         assert 10 <= missing <= 50, missing  # a quarter of ~100, seeded
-        counted = probe.wait_for(lambda: probe.last(FRESHNESS)[2].get('missed_samples')
-                                 == str(missing), f'the monitor to count {missing} missed',
-                                 TIMEOUT, both)
-        assert counted
+        freshness = wait_for_monitor_at(probe, probe.joints[-1][1], both)
+        assert freshness['missed_samples'] == str(missing), (missing, freshness)
         warned = [statuses[FRESHNESS] for _, statuses in probe.monitor_diags
                   if statuses[FRESHNESS][0] == WARN]
         assert warned and all('samples missed' in message for _, message, _ in warned), \
@@ -462,6 +460,57 @@ def test_samples_the_monitor_never_got_are_counted_and_warn(probe, tmp_path):
             'the sim to report the monitor gone', 30.0, (sim,))
         assert level == WARN, message
     finally:
+        monitor.stop()
+        sim.stop()
+
+
+def wait_for_monitor_at(probe, sim_time: float, processes) -> dict:
+    """Wait until the monitor's freshness status reports `sim_time`, the last
+    sample the probe got: the monitor has taken every sample up to it. Its values."""
+    def values():
+        values = probe.last(FRESHNESS)[2]
+        return values if float(values.get('sim_time') or 'nan') >= sim_time - 1e-6 else None
+    return probe.wait_for(values, f'the monitor to report sim time {sim_time:.6f} s', TIMEOUT,
+                          processes)
+
+
+def test_samples_queued_while_the_monitor_is_stalled_are_all_checked(probe, tmp_path):
+    """SIGSTOP the monitor for 0.5 s, 50 samples at publish_rate 100 Hz: once
+    SIGCONT it takes them all from its reader's history (depth 1000) and
+    counts none missed. With depth 10 it lost the oldest 40 and counted them
+    missed, as in a full test run where the OS stalled it. stale_timeout 5 s
+    and the lease's 1 s: the stall latches nothing."""
+    monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML,
+                      '-p', 'stale_timeout:=5.0')
+    sim = Process(tmp_path, 'sim', 'blade_osc.sim_node', '--params-file', RIG_YAML,
+                  '-p', 'start_paused:=true')
+    both = (monitor, sim)
+    stopped = False
+    try:
+        probe.wait_for(lambda: probe.node.count_subscribers('/joint_states') >= 2
+                       and probe.sim_values.get('subscribers_joint_states') == '2',
+                       'the monitor and the probe on joint_states', STARTUP_TIMEOUT, both)
+        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both,
+                          idempotent=True).success
+        probe.wait_for(lambda: probe.joints and probe.joints[-1][1] >= 0.3, '0.3 s of sim time',
+                       TIMEOUT, both)
+        os.kill(monitor.pid, signal.SIGSTOP)
+        stopped, stopped_at = True, probe.joints[-1][1]
+        time.sleep(0.5)
+        os.kill(monitor.pid, signal.SIGCONT)
+        stopped = False
+        probe.wait_for(lambda: probe.joints[-1][1] >= stopped_at + 0.8, '0.8 s more',
+                       TIMEOUT, both)
+        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=True), both,
+                          idempotent=True).success
+        time.sleep(0.3)  # the samples in flight
+        periods = [round(t * 100) for _, t, *_ in probe.joints]  # publish_rate 100 Hz
+        assert periods == list(range(periods[0], periods[-1] + 1)), 'the probe missed samples'
+        freshness = wait_for_monitor_at(probe, probe.joints[-1][1], both)
+        assert freshness['missed_samples'] == '0', freshness
+    finally:
+        if stopped:
+            os.kill(monitor.pid, signal.SIGCONT)
         monitor.stop()
         sim.stop()
 
