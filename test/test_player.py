@@ -154,9 +154,7 @@ def play(tmp_path, player_args, real_time_factor: float, check_sockets=None,
         # The graph shows the endpoints as this process discovered them: the
         # sim's /clock writer must have matched the player's reader before
         # t = 0 (the sim's diagnostics count its matched readers).
-        rp.wait_until(lambda: clock_readers(probe.messages('/diagnostics')) >= 1,
-                      "the sim's /clock writer matched to the player", rp.STARTUP_TIMEOUT,
-                      alive=processes.assert_alive)
+        probe.wait_for_sim_writers({'/clock': 1}, alive=processes.assert_alive)
         if check_sockets is not None:
             assert check_sockets([p.pid for p in processes.items]), 'no UDP socket bound'
         probe.unpause_sim()
@@ -180,16 +178,6 @@ def distinct(values) -> list:
     """values without repeats in a row."""
     values = list(values)
     return [v for i, v in enumerate(values) if i == 0 or v != values[i - 1]]
-
-
-def clock_readers(diagnostics) -> int:
-    """The readers the sim's /clock writer has matched, by its latest diagnostics."""
-    for array in reversed(diagnostics):
-        for status in array.status:
-            if status.name == 'blade_sim: simulator':
-                values = {kv.key: kv.value for kv in status.values}
-                return int(values.get('subscribers_clock') or 0)
-    return 0
 
 
 def torque_switches(joints):

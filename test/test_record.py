@@ -57,23 +57,24 @@ def start_recording(tmp_path, processes, probe, *topics, duration: float = DURAT
     recorder = processes.start(rp.NodeProcess('record_node', ['-o', str(tmp_path / 'bag'),
                                                               *topics],
                                               tmp_path / 'record.log'))
+    recorded = [t if t.startswith('/') else '/' + t for t in topics] or TOPICS
 
     def recorder_subscribed():
         return all(any(info.node_name == 'blade_record'
                        for info in probe.node.get_subscriptions_info_by_topic(topic))
-                   for topic in ([t if t.startswith('/') else '/' + t for t in topics]
-                                 or TOPICS))
+                   for topic in recorded)
     rp.wait_until(recorder_subscribed, 'the recorder to subscribe to every topic',
                   rp.STARTUP_TIMEOUT, alive=processes.assert_alive)
     if not topics or '/diagnostics' in topics:
         # The paused sim's 1 Hz /diagnostics reaching the recorder shows that
-        # the two have matched; the other topics match in the same exchange.
+        # its /diagnostics writer has matched the recorder's reader; the
+        # sim's diagnostics count the stream writers' matches (below).
         rp.wait_until(lambda: 'first message on /diagnostics' in recorder.output(),
                       'the first /diagnostics at the recorder', rp.TIMEOUT,
                       alive=processes.assert_alive)
-    # The graph shows the recorder's readers as this process discovered them:
-    # give the sim's writers time to match them too before t = 0.
-    time.sleep(1.5)
+    probe.wait_for_sim_writers({topic: (topic in recorded) + (topic in probe.subscriptions)
+                                for topic in ('/joint_states', '/reaction_wrench', '/clock')},
+                               alive=processes.assert_alive)
     return sim, recorder
 
 
@@ -166,6 +167,7 @@ def test_sigterm_mid_run_and_types_match_ros(tmp_path):
     try:
         sim, recorder = start_recording(tmp_path, processes, probe, 'joint_states',
                                         'reaction_wrench', '/diagnostics', duration=20.0)
+
         def announced():
             infos = {topic: probe.node.get_publishers_info_by_topic(topic)
                      for topic in ('/joint_states', '/reaction_wrench')}

@@ -42,6 +42,8 @@ from blade_osc.params import RigParams  # noqa: E402
 SIM_STATUS = 'blade_sim: simulator'
 FRESHNESS = 'blade_monitor: data freshness'
 FORECAST = 'blade_monitor: forecast and interlock'
+
+
 def level_of(value) -> int:
     return value[0] if isinstance(value, bytes) else value
 
@@ -129,10 +131,15 @@ def start_sim(processes: Processes, tmp_path, *ros_args: str, log: str = 'sim') 
 
 
 def wait_connected(probe: RigProbe, processes: Processes, subscribers: int = 1) -> None:
-    wait_until(lambda: (probe.node.count_publishers('/joint_states') >= 1
-                        and probe.node.count_subscribers('/brake_torque') >= subscribers),
+    """Matched both ways: this probe's command writers to `subscribers`
+    readers (their own counts), and the sim's writers to this probe's readers
+    (the sim's diagnostics count them)."""
+    wait_until(lambda: (probe.brake_pub.get_subscription_count() >= subscribers
+                        and probe.omega_pub.get_subscription_count() >= subscribers),
                'the sim connected', STARTUP_TIMEOUT, processes.assert_alive)
-    time.sleep(0.5)  # let the matching finish both ways
+    probe.wait_for_sim_writers({topic: 1 for topic in ('/joint_states', '/reaction_wrench',
+                                                       '/clock') if topic in probe.subscriptions},
+                               alive=processes.assert_alive)
 
 
 def joints(probe: RigProbe) -> list[tuple[int, tuple, tuple, tuple]]:
