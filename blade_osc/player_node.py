@@ -6,8 +6,10 @@
 
 Time is the simulator's: the node follows /clock (the same source as
 use_sim_time), and the profile's t = 0 is the first /clock sample it receives,
-so a sim started paused plays from its own t = 0 (play starts once the command
-topic has a subscriber: a command sent before would be lost). Each point is published
+so a sim started paused plays from its own t = 0 (play starts once every
+subscriber of the command topic has matched: a command sent before would be
+lost to it; one DDS cannot match, an incompatible QoS, is given up on after
+MATCH_GRACE, with a warning). Each point is published
 once, when its time has come (the simulator keeps the last command), on the
 relative topic brake_torque or omega_cmd (reliable, depth 10). After the last
 point and the profile's end it logs "done", waits until the simulator has
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 from .dds import use_loopback_profile
 
@@ -41,11 +44,15 @@ from .player import (PARAMETERS, TOPICS, Profile, load_profile, scenario_profile
 from .scenarios import scenario_names  # noqa: E402
 
 ACK_TIMEOUT = 5.0  # s (wall): how long to wait for the simulator to acknowledge the last command
+# s (wall): after the first subscriber has matched, how long to wait for the
+# others the graph shows. A matched reader means its process was heard; a
+# reader DDS never matches (an incompatible QoS) would otherwise stall play.
+MATCH_GRACE = 1.0
 
 
 class PlayerNode(Node):
-    def __init__(self, profile: Profile):
-        super().__init__('blade_player')
+    def __init__(self, profile: Profile, **kwargs):
+        super().__init__('blade_player', **kwargs)
         self.profile = profile
         self.start = None  # sim time of the first /clock sample, ns
         self.sent = -1  # index of the last point published
@@ -53,6 +60,7 @@ class PlayerNode(Node):
         self.last_time = None  # sim time of the latest /clock sample, ns
         self.sent_at = None  # sim time of the last publication, ns
         self.published = 0  # commands published, resends included (logged at the end)
+        self.first_matched_at = None  # steady time a first subscriber had matched, s
         # Re-sending the value in force keeps a simulator with a command
         # timeout (a dead-man's switch) obeying; a repeat changes nothing else.
         # Declared with its range, so a wrong type, a NaN or a negative value
@@ -72,15 +80,34 @@ class PlayerNode(Node):
             f'waiting for /clock to play {len(profile.times)} point(s) onto '
             f'{self.publisher.topic_name} ({unit}) over {profile.end:g} s of sim time')
 
+    def _subscribers_matched(self) -> bool:
+        """Whether to start: a command sent before a reader has matched is
+        lost to it (volatile), and the graph can show the sim's reader while
+        this writer has matched only another one (a recorder's, a probe's)."""
+        topic = self.publisher.topic_name
+        matched = self.publisher.get_subscription_count()
+        known = self.count_subscribers(topic)
+        if matched == 0:
+            self.get_logger().info(f'waiting for a subscriber on {topic}', once=True)
+            return False
+        if matched >= known:
+            return True
+        now = time.monotonic()
+        if self.first_matched_at is None:
+            self.first_matched_at = now
+        if now - self.first_matched_at < MATCH_GRACE:
+            return False
+        self.get_logger().warning(
+            f'{known - matched} of the {known} subscribers on {topic} not matched after '
+            f'{MATCH_GRACE:g} s (an incompatible QoS?): playing without them', once=True)
+        return True
+
     def _on_clock(self, msg: Clock) -> None:
         if self.done:
             return
         now_ns = stamp_ns(msg.clock.sec, msg.clock.nanosec)
         now = now_ns * 1e-9  # s, for the log
-        if self.start is None and self.publisher.get_subscription_count() == 0:
-            # A command sent before the simulator listens would be lost (volatile).
-            self.get_logger().info(f'waiting for a subscriber on {self.publisher.topic_name}',
-                                   once=True)
+        if self.start is None and not self._subscribers_matched():
             return
         if self.start is None or now_ns < self.last_time:
             if self.start is not None:

@@ -6,6 +6,7 @@ import importlib.util
 import re
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -119,6 +120,58 @@ def test_a_bad_resend_period_refuses_to_start(value, words):
                             capture_output=True, text=True, timeout=120, cwd=rp.REPO)
     assert result.returncode == 2, result.stderr
     assert words in result.stderr and 'Traceback' not in result.stderr, result.stderr
+
+
+@pytest.mark.skipif(importlib.util.find_spec('rclpy') is None, reason='rclpy not installed')
+def test_play_waits_for_every_subscriber_to_match_but_not_forever(monkeypatch, capfd):
+    """The graph can show the sim's reader while the player's writer has
+    matched only another one (a recorder's): play then waits, as the first
+    command would be lost to the sim. A reader DDS never matches (here a
+    transient-local one, incompatible with the volatile writer) is given up
+    on after MATCH_GRACE, with a warning."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64
+
+    from blade_osc import player_node
+    monkeypatch.setattr(player_node, 'MATCH_GRACE', 0.3)
+    context = Context()
+    rclpy.init(context=context, args=[])
+    nodes = []
+    try:
+        listener = rclpy.create_node('player_test_listener', context=context)
+        nodes.append(listener)
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        listener.create_subscription(Float64, '/brake_torque', lambda msg: None, reliable)
+        player = player_node.PlayerNode(scenario_profile('transient_i'), context=context)
+        nodes.append(player)
+
+        def tick(t_ns: int) -> None:
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 10 ** 9)
+            player._on_clock(msg)
+        rp.wait_until(lambda: player.publisher.get_subscription_count() == 1
+                      and player.count_subscribers('/brake_torque') == 1, 'the match')
+        tick(0)
+        assert player.start == 0 and player.sent == 0  # all matched: plays at once
+
+        player.start, player.sent = None, -1
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        listener.create_subscription(Float64, '/brake_torque', lambda msg: None, latched)
+        rp.wait_until(lambda: player.count_subscribers('/brake_torque') == 2, 'the graph')
+        tick(10 ** 7)
+        assert player.start is None  # 1 of 2 matched: waits
+        time.sleep(0.4)
+        tick(2 * 10 ** 7)
+        assert player.start == 2 * 10 ** 7 and player.sent == 0
+        assert 'not matched after 0.3 s' in capfd.readouterr().err
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        context.try_shutdown()
 
 
 # --------------------------------------------------------------------------
