@@ -209,6 +209,9 @@ def test_governor_node_keeps_r_y_inside_the_limit(tmp_path, assert_loopback_only
                       and node.count_subscribers('/brake_torque') >= 1,
                       'the governor and the sim to connect', rp.STARTUP_TIMEOUT,
                       alive=processes.assert_alive)
+        # The sim's writers matched to the governor's readers and this probe's.
+        probe.wait_for_sim_writers({'/joint_states': 2, '/reaction_wrench': 2},
+                                   alive=processes.assert_alive)
         assert assert_loopback_only([sim.pid, governor.pid]), 'no UDP socket bound'
         probe.unpause_sim()
         assert governor.wait(timeout=60) == 0, governor.output()
@@ -256,6 +259,7 @@ def test_governor_node_started_near_the_goal_lands_on_it(tmp_path):
                       and probe.subscriptions['/brake_torque'].get_publisher_count() >= 1,
                       'the governor and the sim to connect', rp.STARTUP_TIMEOUT,
                       alive=processes.assert_alive)
+        probe.wait_for_sim_writers({'/joint_states': 2}, alive=processes.assert_alive)
         # The probe's reader has matched the governor's writer, but the
         # writer matches the reader only when its own process hears of it,
         # and the run's few commands come within ~40 ms of the unpause:

@@ -259,9 +259,13 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         assert probe.safe[-1][1] is False  # no data yet: not safe, but nothing latched
         assert probe.last(FRESHNESS)[:2] == (STALE, 'no data yet')
         assert probe.last(FORECAST)[2]['interlock_latched'] == 'false'
+        # The sim's writers have matched the readers (its diagnostics count
+        # them; the graph can run ahead): the monitor gets the run from t = 0.
         probe.wait_for(lambda: (probe.node.count_publishers('/joint_states') >= 1
                                 and probe.node.count_subscribers('/joint_states') >= 2
-                                and probe.node.count_subscribers('/brake_torque') >= 2),
+                                and probe.node.count_subscribers('/brake_torque') >= 2
+                                and probe.sim_values.get('subscribers_joint_states') == '2'
+                                and probe.sim_values.get('subscribers_reaction_wrench') == '1'),
                        'sim and monitor connected', STARTUP_TIMEOUT, both)
         sockets = conftest.assert_loopback_only([monitor.pid, sim.pid])
         assert {s.pid for s in sockets} >= {monitor.pid, sim.pid}, sockets
@@ -402,9 +406,11 @@ def test_a_bounce_on_the_end_stop_trips_the_interlock(probe, tmp_path):
     probe.node.create_subscription(UInt32, '/blade_sim/end_stop_hits',
                                    lambda msg: hits.append(msg.data), SAFE_QOS)
     try:
+        # The monitor has heard the count 0 (its baseline): heard first after
+        # the impact, a 1 would be the baseline and trip nothing.
         probe.wait_for(lambda: hits == [0] and probe.node.count_subscribers(
-            '/blade_sim/end_stop_hits') >= 2, 'the sim and the monitor on ~/end_stop_hits',
-            STARTUP_TIMEOUT, both)
+            '/blade_sim/end_stop_hits') >= 2 and probe.last(POSITION)[2].get('end_stop_hits')
+            == '0', 'the sim and the monitor on ~/end_stop_hits', STARTUP_TIMEOUT, both)
         assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both,
                           idempotent=True).success
         probe.wait_for(lambda: probe.last(FORECAST)[2].get('interlock_latched') == 'true',
@@ -568,6 +574,8 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
                                    for j in probe.joints[-5:]), 'the brake in the state',
                        TIMEOUT, (sim,))
         refused = int(probe.sim_values['interlock_refused'])
+        probe.wait_for(lambda: probe.omega_pub.get_subscription_count() >= 2,
+                       "the probe's omega_cmd matched to the sim and the monitor", TIMEOUT, both)
         probe.omega_pub.publish(Float64(data=5.0))
         probe.wait_for(lambda: int(probe.sim_values['interlock_refused']) == refused + 1,
                        'the omega command refused', TIMEOUT, (sim,))

@@ -206,8 +206,10 @@ def play(tmp_path, player_args, real_time_factor: float, check_sockets=None,
                       alive=processes.assert_alive)
         # The graph shows the endpoints as this process discovered them: the
         # sim's /clock writer must have matched the player's reader before
-        # t = 0 (the sim's diagnostics count its matched readers).
-        probe.wait_for_sim_writers({'/clock': 1}, alive=processes.assert_alive)
+        # t = 0, and its joint_states writer this probe's (the sim's
+        # diagnostics count its matched readers).
+        probe.wait_for_sim_writers({'/clock': 1, '/joint_states': 1},
+                                   alive=processes.assert_alive)
         if check_sockets is not None:
             assert check_sockets([p.pid for p in processes.items]), 'no UDP socket bound'
         probe.unpause_sim()
