@@ -146,7 +146,8 @@ class MonitorSteps(Entities):
         # Every sample is checked, also after the OS stalls this process: with
         # depth 10 (0.1 s at publish_rate 100 Hz) a stall lost the oldest
         # samples, counted as missed though the sim sent them (seen in a full
-        # test run). 1000 is the sim's own history (STREAM_DEPTH).
+        # test run). 1000 is the sim's own history with the package's DDS
+        # profile (STREAM_DEPTH).
         stream = QoSProfile(depth=STREAM_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         own(self.create_subscription(JointState, 'joint_states', self._on_joint_states, stream))
         own(self.create_subscription(WrenchStamped, 'reaction_wrench', self._on_reaction, stream))

@@ -6,12 +6,12 @@
 
 Time is the simulator's: the node follows /clock (the same source as
 use_sim_time), and the profile's t = 0 is the first /clock sample it receives,
-so a sim started paused plays from its own t = 0 (play starts once every
-subscriber of the command topic has matched: a command sent before would be
-lost to it; one DDS cannot match, an incompatible QoS, is given up on after
-MATCH_GRACE, with a warning). Each point is published
-once, when its time has come (the simulator keeps the last command), on the
-relative topic brake_torque or omega_cmd (reliable, depth 10). After the last
+so a sim started paused plays from its own t = 0. Nothing is published before
+every subscriber of the command topic has matched (a command sent before would
+be lost to it): the point in force then goes out at once. One DDS cannot match
+(an incompatible QoS) is given up on after MATCH_GRACE, with a warning. Each
+point is published once, when its time has come (the simulator keeps the last
+command), on the relative topic brake_torque or omega_cmd (reliable, depth 10). After the last
 point and the profile's end it logs "done", waits until the simulator has
 acknowledged the commands and exits with 0; Ctrl-C before that exits with 1.
 If sim time goes back (the sim's ~/reset), play starts again from the start.
@@ -44,9 +44,10 @@ from .player import (PARAMETERS, TOPICS, Profile, load_profile, scenario_profile
 from .scenarios import scenario_names  # noqa: E402
 
 ACK_TIMEOUT = 5.0  # s (wall): how long to wait for the simulator to acknowledge the last command
-# s (wall): after the first subscriber has matched, how long to wait for the
-# others the graph shows. A matched reader means its process was heard; a
-# reader DDS never matches (an incompatible QoS) would otherwise stall play.
+# s (wall): how long to hold the commands for subscribers the graph shows but
+# this writer has not matched, from the first /clock sample that finds some
+# matched and some not. A reader DDS never matches (an incompatible QoS) would
+# otherwise hold them for good.
 MATCH_GRACE = 1.0
 
 
@@ -60,7 +61,7 @@ class PlayerNode(Node):
         self.last_time = None  # sim time of the latest /clock sample, ns
         self.sent_at = None  # sim time of the last publication, ns
         self.published = 0  # commands published, resends included (logged at the end)
-        self.first_matched_at = None  # steady time a first subscriber had matched, s
+        self.partly_matched_at = None  # steady time, s: see MATCH_GRACE
         # Re-sending the value in force keeps a simulator with a command
         # timeout (a dead-man's switch) obeying; a repeat changes nothing else.
         # Declared with its range, so a wrong type, a NaN or a negative value
@@ -81,21 +82,22 @@ class PlayerNode(Node):
             f'{self.publisher.topic_name} ({unit}) over {profile.end:g} s of sim time')
 
     def _subscribers_matched(self) -> bool:
-        """Whether to start: a command sent before a reader has matched is
+        """Whether to publish: a command sent before a reader has matched is
         lost to it (volatile), and the graph can show the sim's reader while
         this writer has matched only another one (a recorder's, a probe's)."""
         topic = self.publisher.topic_name
         matched = self.publisher.get_subscription_count()
         known = self.count_subscribers(topic)
         if matched == 0:
+            self.partly_matched_at = None
             self.get_logger().info(f'waiting for a subscriber on {topic}', once=True)
             return False
         if matched >= known:
             return True
         now = time.monotonic()
-        if self.first_matched_at is None:
-            self.first_matched_at = now
-        if now - self.first_matched_at < MATCH_GRACE:
+        if self.partly_matched_at is None:
+            self.partly_matched_at = now
+        if now - self.partly_matched_at < MATCH_GRACE:
             return False
         self.get_logger().warning(
             f'{known - matched} of the {known} subscribers on {topic} not matched after '
@@ -107,14 +109,14 @@ class PlayerNode(Node):
             return
         now_ns = stamp_ns(msg.clock.sec, msg.clock.nanosec)
         now = now_ns * 1e-9  # s, for the log
-        if self.start is None and not self._subscribers_matched():
-            return
         if self.start is None or now_ns < self.last_time:
             if self.start is not None:
                 self.get_logger().warning(f'sim time went back to {now:.3f} s: playing again')
             self.start, self.sent = now_ns, -1
             self.get_logger().info(f'playing from t = {now:.3f} s')
         self.last_time = now_ns
+        if self.sent < 0 and not self._subscribers_matched():
+            return  # held: the point due once they have matched goes out then
         elapsed_ns = now_ns - self.start
         index = self.profile.due(elapsed_ns)
         if index > self.sent:

@@ -204,7 +204,7 @@ class Probe:
         with self.lock:
             return list(self.received[topic])
 
-    def sim_values(self) -> dict:
+    def latest_sim_values(self) -> dict:
         """The values of the sim's latest diagnostics status ({} before one);
         needs watch(DiagnosticArray, '/diagnostics')."""
         for array in reversed(self.messages('/diagnostics')):
@@ -215,15 +215,17 @@ class Probe:
 
     def wait_for_sim_writers(self, subscribers: dict, alive=None) -> None:
         """Wait until the sim's diagnostics say its writers have matched the
-        readers expected ({topic: count}). The graph shows a reader as this
-        process discovered it; the sim's writer matches it only when the sim
-        hears of it, and drops what it publishes before (once the first
-        sample at t = 0, to this probe)."""
+        readers expected ({topic: at least count}). The graph shows a reader
+        as this process discovered it; the sim's writer matches it only when
+        the sim hears of it, and drops what it publishes before (once the
+        first sample at t = 0, to this probe)."""
         from blade_osc.rig import writers_matched
+        unknown = set(subscribers) - {'/joint_states', '/reaction_wrench', '/clock'}
+        assert not unknown, f'the sim counts no matches of {unknown}'
         if '/diagnostics' not in self.subscriptions:
             from diagnostic_msgs.msg import DiagnosticArray
             self.watch(DiagnosticArray, '/diagnostics')
-        wait_until(lambda: writers_matched(self.sim_values(), subscribers),
+        wait_until(lambda: writers_matched(self.latest_sim_values(), subscribers),
                    f"the sim's writers to match {subscribers}", STARTUP_TIMEOUT, alive=alive)
 
     def unpause_sim(self, timeout: float = TIMEOUT) -> None:

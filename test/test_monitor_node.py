@@ -514,6 +514,8 @@ def test_samples_queued_while_the_monitor_is_stalled_are_all_checked(probe, tmp_
         assert periods == list(range(periods[0], periods[-1] + 1)), 'the probe missed samples'
         freshness = wait_for_monitor_at(probe, probe.joints[-1][1], both)
         assert freshness['missed_samples'] == '0', freshness
+        assert probe.last(FORECAST)[2]['interlock_latched'] == 'false', probe.timeline()
+        assert probe.sim_values['interlocked'] == 'false', probe.sim_values
     finally:
         if stopped:
             os.kill(monitor.pid, signal.SIGCONT)
@@ -556,6 +558,9 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
         assert probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), both,
                           idempotent=True).success
 
+        # (Before the hang: the omega command below must reach the sim.)
+        probe.wait_for(lambda: probe.omega_pub.get_subscription_count() >= 2,
+                       "the probe's omega_cmd matched to the sim and the monitor", TIMEOUT, both)
         os.kill(monitor.pid, signal.SIGSTOP)
         stopped, hung_at = True, time.monotonic()
         probe.wait_for(lambda: probe.sim_values.get('monitor_lost_latch') == 'true',
@@ -574,8 +579,6 @@ def test_a_hung_monitor_latches_the_sims_interlock(probe, tmp_path):
                                    for j in probe.joints[-5:]), 'the brake in the state',
                        TIMEOUT, (sim,))
         refused = int(probe.sim_values['interlock_refused'])
-        probe.wait_for(lambda: probe.omega_pub.get_subscription_count() >= 2,
-                       "the probe's omega_cmd matched to the sim and the monitor", TIMEOUT, both)
         probe.omega_pub.publish(Float64(data=5.0))
         probe.wait_for(lambda: int(probe.sim_values['interlock_refused']) == refused + 1,
                        'the omega command refused', TIMEOUT, (sim,))

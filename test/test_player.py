@@ -122,13 +122,14 @@ def test_a_bad_resend_period_refuses_to_start(value, words):
     assert words in result.stderr and 'Traceback' not in result.stderr, result.stderr
 
 
-@pytest.mark.skipif(importlib.util.find_spec('rclpy') is None, reason='rclpy not installed')
-def test_play_waits_for_every_subscriber_to_match_but_not_forever(monkeypatch, capfd):
+@needs_rclpy
+def test_commands_wait_for_every_subscriber_to_match_but_not_forever(monkeypatch, capfd):
     """The graph can show the sim's reader while the player's writer has
-    matched only another one (a recorder's): play then waits, as the first
-    command would be lost to the sim. A reader DDS never matches (here a
-    transient-local one, incompatible with the volatile writer) is given up
-    on after MATCH_GRACE, with a warning."""
+    matched only another one (a recorder's): the commands are held, as the
+    first would be lost to the sim, and the profile keeps its t = 0. Played
+    here with a reader DDS never matches (a transient-local one, incompatible
+    with the volatile writer), which is given up on after MATCH_GRACE, with a
+    warning; the point in force goes out then."""
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -163,10 +164,10 @@ def test_play_waits_for_every_subscriber_to_match_but_not_forever(monkeypatch, c
         listener.create_subscription(Float64, '/brake_torque', lambda msg: None, latched)
         rp.wait_until(lambda: player.count_subscribers('/brake_torque') == 2, 'the graph')
         tick(10 ** 7)
-        assert player.start is None  # 1 of 2 matched: waits
+        assert player.start == 10 ** 7 and player.sent == -1  # 1 of 2 matched: held
         time.sleep(0.4)
         tick(2 * 10 ** 7)
-        assert player.start == 2 * 10 ** 7 and player.sent == 0
+        assert player.start == 10 ** 7 and player.sent == 0
         assert 'not matched after 0.3 s' in capfd.readouterr().err
     finally:
         for node in nodes:
