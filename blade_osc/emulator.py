@@ -325,6 +325,7 @@ class Emulator:
             return
         # The bead reached an end stop inside this step: find where, as
         # simulate() does, and never carry on as if the rod were infinite.
+
         def beyond(h):
             return abs(integrator.advance(t_before, before, h)[1]) - length
         h_hit = brentq(beyond, 0.0, self.dt, xtol=1e-12)

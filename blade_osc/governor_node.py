@@ -41,6 +41,7 @@ from std_msgs.msg import Float64  # noqa: E402
 from .governor import NODE_NAME, GovernorConfig, choose_torque, parameter_defaults  # noqa: E402
 from .node_runtime import ConfigError, run_node  # noqa: E402
 
+
 class GovernorNode(Node):
     def __init__(self):
         super().__init__(NODE_NAME)

@@ -62,4 +62,3 @@ def test_loaded_floor_runs():
     assert loaded['publish_ms'] > 0.0 and loaded['work_iterations'] > 0
     assert loaded['work_ms']['p50'] > 0.0
     assert loaded['matched'] and loaded['probe_messages'] > 500  # ~2 per ms for 0.5 s and more
-

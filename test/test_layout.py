@@ -44,6 +44,8 @@ def _copy_ignore(directory, names):
     if Path(directory) == REPO:
         ignored |= TOP_LEVEL_IGNORE & set(names)
     return ignored
+
+
 COLCON_TIMEOUT = 300  # s; the build itself takes a few seconds
 
 
