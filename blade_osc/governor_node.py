@@ -6,11 +6,12 @@ allows (executable `governor`). The control law is in blade_osc/governor.py.
 
 Each joint_states sample (omega, x, xdot) yields one brake_torque command
 (reliable, depth 10; > 0 brakes, < 0 drives), so the controller runs at the
-simulator's publish_rate in sim time. reaction_wrench gives the measured R_y,
-whose peak the governor reports. Once |omega| has reached omega_goal it logs
-"done" (unless it braked to rest, it first commands torque 0, which holds the
-speed; a brake holds a stopped shaft by itself) and exits with 0; Ctrl-C
-exits with 1.
+simulator's publish_rate in sim time; none before every subscriber the graph
+shows has matched (node_runtime.MatchGate), as it would be lost to that one.
+reaction_wrench gives the measured R_y, whose peak the governor reports. Once
+|omega| has reached omega_goal it logs "done" (unless it braked to rest, it
+first commands torque 0, which holds the speed; a brake holds a stopped shaft
+by itself) and exits with 0; Ctrl-C exits with 1.
 
 Parameters (the rig ones default to config/rig.yaml, so --params-file
 config/rig.yaml or a scenario file works as for the other nodes):
@@ -39,7 +40,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from .governor import NODE_NAME, GovernorConfig, choose_torque, parameter_defaults  # noqa: E402
-from .node_runtime import ConfigError, run_node  # noqa: E402
+from .node_runtime import ConfigError, MatchGate, run_node  # noqa: E402
 
 
 class GovernorNode(Node):
@@ -66,6 +67,7 @@ class GovernorNode(Node):
         self.commands = 0
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.publisher = self.create_publisher(Float64, 'brake_torque', reliable)
+        self.match_gate = MatchGate(self, self.publisher)
         self.create_subscription(JointState, 'joint_states', self._on_joints, reliable)
         self.create_subscription(WrenchStamped, 'reaction_wrench', self._on_wrench, reliable)
         c = self.config
@@ -98,6 +100,8 @@ class GovernorNode(Node):
             # which caps the torque so that omega lands on the goal instead of
             # running past it, is known from the next sample on.
             return
+        if not self.match_gate.open():
+            return  # a command now would be lost to a subscriber not matched yet
         torque = choose_torque(self.config, omega, x, xdot, period)
         self.publisher.publish(Float64(data=float(torque)))
         self.commands += 1

@@ -86,6 +86,39 @@ def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> No
             raise ConfigError(f'parameter {name}: {error}') from None
 
 
+class MatchGate:
+    """Whether a volatile command writer may publish: a command sent before a
+    reader has matched is lost to it, and the graph can show the sim's reader
+    while the writer has matched only another one (a recorder's, a probe's).
+    Open once every subscriber the graph shows has matched; a reader DDS never
+    matches (an incompatible QoS) holds it for at most `grace` s (steady time,
+    from the first call that finds some matched and some not), then a warning."""
+
+    def __init__(self, node, publisher, grace: float = 1.0):
+        self.node, self.publisher, self.grace = node, publisher, grace
+        self.partly_matched_at = None
+
+    def open(self) -> bool:
+        topic = self.publisher.topic_name
+        matched = self.publisher.get_subscription_count()
+        known = self.node.count_subscribers(topic)
+        if matched == 0:
+            self.partly_matched_at = None
+            self.node.get_logger().info(f'waiting for a subscriber on {topic}', once=True)
+            return False
+        if matched >= known:
+            return True
+        now = time.monotonic()
+        if self.partly_matched_at is None:
+            self.partly_matched_at = now
+        if now - self.partly_matched_at < self.grace:
+            return False
+        self.node.get_logger().warning(
+            f'{known - matched} of the {known} subscribers on {topic} not matched after '
+            f'{self.grace:g} s (an incompatible QoS?): publishing without them', once=True)
+        return True
+
+
 class Entities:
     """Records what a node's construction makes (self._entities, a list the
     construction starts), so that a lifecycle cleanup can destroy it."""

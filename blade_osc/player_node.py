@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 from .dds import use_loopback_profile
 
@@ -38,17 +37,13 @@ from rclpy.utilities import remove_ros_args  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from .node_runtime import declare_checked, run_node  # noqa: E402
+from .node_runtime import MatchGate, declare_checked, run_node  # noqa: E402
 from .player import (PARAMETERS, TOPICS, Profile, load_profile, scenario_profile,  # noqa: E402
                      stamp_ns, to_ns)
 from .scenarios import scenario_names  # noqa: E402
 
 ACK_TIMEOUT = 5.0  # s (wall): how long to wait for the simulator to acknowledge the last command
-# s (wall): how long to hold the commands for subscribers the graph shows but
-# this writer has not matched, from the first /clock sample that finds some
-# matched and some not. A reader DDS never matches (an incompatible QoS) would
-# otherwise hold them for good.
-MATCH_GRACE = 1.0
+MATCH_GRACE = 1.0  # s (wall): how long to hold the commands for a subscriber not matched
 
 
 class PlayerNode(Node):
@@ -61,7 +56,6 @@ class PlayerNode(Node):
         self.last_time = None  # sim time of the latest /clock sample, ns
         self.sent_at = None  # sim time of the last publication, ns
         self.published = 0  # commands published, resends included (logged at the end)
-        self.partly_matched_at = None  # steady time, s: see MATCH_GRACE
         # Re-sending the value in force keeps a simulator with a command
         # timeout (a dead-man's switch) obeying; a repeat changes nothing else.
         # Declared with its range, so a wrong type, a NaN or a negative value
@@ -75,34 +69,12 @@ class PlayerNode(Node):
         self.resend_ns = to_ns(self.get_parameter('resend_period').value)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.publisher = self.create_publisher(Float64, profile.topic, reliable)
+        self.match_gate = MatchGate(self, self.publisher, MATCH_GRACE)
         self.create_subscription(Clock, '/clock', self._on_clock, reliable)
         unit = TOPICS[profile.topic][0]
         self.get_logger().info(
             f'waiting for /clock to play {len(profile.times)} point(s) onto '
             f'{self.publisher.topic_name} ({unit}) over {profile.end:g} s of sim time')
-
-    def _subscribers_matched(self) -> bool:
-        """Whether to publish: a command sent before a reader has matched is
-        lost to it (volatile), and the graph can show the sim's reader while
-        this writer has matched only another one (a recorder's, a probe's)."""
-        topic = self.publisher.topic_name
-        matched = self.publisher.get_subscription_count()
-        known = self.count_subscribers(topic)
-        if matched == 0:
-            self.partly_matched_at = None
-            self.get_logger().info(f'waiting for a subscriber on {topic}', once=True)
-            return False
-        if matched >= known:
-            return True
-        now = time.monotonic()
-        if self.partly_matched_at is None:
-            self.partly_matched_at = now
-        if now - self.partly_matched_at < MATCH_GRACE:
-            return False
-        self.get_logger().warning(
-            f'{known - matched} of the {known} subscribers on {topic} not matched after '
-            f'{MATCH_GRACE:g} s (an incompatible QoS?): playing without them', once=True)
-        return True
 
     def _on_clock(self, msg: Clock) -> None:
         if self.done:
@@ -115,7 +87,7 @@ class PlayerNode(Node):
             self.start, self.sent = now_ns, -1
             self.get_logger().info(f'playing from t = {now:.3f} s')
         self.last_time = now_ns
-        if self.sent < 0 and not self._subscribers_matched():
+        if self.sent < 0 and not self.match_gate.open():
             return  # held: the point due once they have matched goes out then
         elapsed_ns = now_ns - self.start
         index = self.profile.due(elapsed_ns)
