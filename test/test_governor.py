@@ -259,11 +259,14 @@ def test_governor_node_started_near_the_goal_lands_on_it(tmp_path):
                       and probe.subscriptions['/brake_torque'].get_publisher_count() >= 1,
                       'the governor and the sim to connect', rp.STARTUP_TIMEOUT,
                       alive=processes.assert_alive)
-        # The governor commands only once its writer has matched every reader
-        # the graph shows, this probe's too: the run's few commands come
-        # within ~40 ms of the unpause, and once (a full CI run, before that
-        # gate) the probe got none.
         probe.wait_for_sim_writers({'/joint_states': 2}, alive=processes.assert_alive)
+        # The probe's reader has matched the governor's writer, but the
+        # writer matches it only when the governor's process hears of it,
+        # and the run's few commands come within ~40 ms of the unpause: once
+        # (a full CI run) the probe got none. The governor's MatchGate waits
+        # for the readers its graph shows, but not for one it has not heard
+        # of yet, and its writer's match cannot be seen from here: a second.
+        time.sleep(1.0)
         probe.unpause_sim()
         assert governor.wait(timeout=60) == 0, governor.output()
         time.sleep(0.5)  # samples after the governor's last command
