@@ -8,17 +8,18 @@ Time is the simulator's: the node follows /clock (the same source as
 use_sim_time), and the profile's t = 0 is the first /clock sample it receives,
 so a sim started paused plays from its own t = 0. Nothing is published before
 every subscriber of the command topic has matched (a command sent before would
-be lost to it): the point in force then goes out at once. One DDS cannot match
-(an incompatible QoS) is given up on after MATCH_GRACE, with a warning. Each
-point is published once, when its time has come (the simulator keeps the last
-command), on the relative topic brake_torque or omega_cmd (reliable, depth 10). After the last
-point and the profile's end it logs "done", waits until the simulator has
-acknowledged the commands and exits with 0; Ctrl-C before that exits with 1.
-If sim time goes back (the sim's ~/reset), play starts again from the start.
-The value in force is sent again every `resend_period` s of sim time
-(parameter, default 0.1; 0: only when it changes), so that a simulator with a
-command_timeout keeps obeying; a repeated command changes nothing else.
-The profile formats are described in blade_osc/player.py.
+be lost to it): the point in force then goes out at once. A subscriber DDS
+cannot match (an incompatible QoS) is given up on after MATCH_GRACE, with a
+warning. Each point is published once, when its time has come (the simulator
+keeps the last command), on the relative topic brake_torque or omega_cmd
+(reliable, depth 10). After the last point and the profile's end it logs
+"done", waits until the simulator has acknowledged the commands and exits
+with 0; Ctrl-C before that exits with 1. If sim time goes back (the sim's
+~/reset), play starts again from the start. The value in force is sent again
+every `resend_period` s of sim time (parameter, default 0.1; 0: only when it
+changes), so that a simulator with a command_timeout keeps obeying; a repeated
+command changes nothing else. The profile formats are described in
+blade_osc/player.py.
 """
 from __future__ import annotations
 
