@@ -483,7 +483,7 @@ def wait_for_monitor_at(probe, sim_time: float, processes) -> dict:
 def test_samples_queued_while_the_monitor_is_stalled_are_all_checked(probe, tmp_path):
     """SIGSTOP the monitor for 0.5 s, 50 samples at publish_rate 100 Hz: once
     SIGCONT it takes them all from its reader's history (depth 1000) and
-    counts none missed. With depth 10 it lost the oldest 40 and counted them
+    counts none missed. With depth 10 it lost the oldest ~40 (39 seen) and counted them
     missed, as in a full test run where the OS stalled it. stale_timeout 5 s
     and the lease's 1 s: the stall latches nothing."""
     monitor = Process(tmp_path, 'monitor', 'blade_osc.monitor_node', '--params-file', RIG_YAML,
