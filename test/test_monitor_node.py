@@ -190,6 +190,10 @@ class Probe:
         return call_service(client, request, TIMEOUT, idempotent, spin=lambda future, seconds:
                             self.executor.spin_until_future_complete(future, seconds))
 
+    def pause_sim(self, paused: bool, processes=()) -> None:
+        assert self.call(SetBool, '/blade_sim/pause', SetBool.Request(data=paused), processes,
+                         idempotent=True).success
+
     def set_parameter(self, name: str, value, processes=(), node: str = 'blade_monitor'):
         request = SetParameters.Request(parameters=[Parameter(name, value=value)
                                                     .to_parameter_msg()])
@@ -272,8 +276,7 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
         assert_alone_on_the_domain(probe)
 
         # -- run: OK, then WARN, then ERROR, and the interlock latches
-        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both,
-                          idempotent=True).success
+        probe.pause_sim(False, both)
         run_start = time.monotonic()
         probe.wait_for(lambda: probe.last(POSITION)[0] == ERROR, 'position ERROR', TIMEOUT, both)
         run = probe.diags_since(run_start)
@@ -411,8 +414,7 @@ def test_a_bounce_on_the_end_stop_trips_the_interlock(probe, tmp_path):
         probe.wait_for(lambda: hits == [0] and probe.node.count_subscribers(
             '/blade_sim/end_stop_hits') >= 2 and probe.last(POSITION)[2].get('end_stop_hits')
             == '0', 'the sim and the monitor on ~/end_stop_hits', STARTUP_TIMEOUT, both)
-        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both,
-                          idempotent=True).success
+        probe.pause_sim(False, both)
         probe.wait_for(lambda: probe.last(FORECAST)[2].get('interlock_latched') == 'true',
                        'the interlock latched', TIMEOUT, both)
         reason = probe.last(FORECAST)[2]['latch_reason']
@@ -426,6 +428,25 @@ def test_a_bounce_on_the_end_stop_trips_the_interlock(probe, tmp_path):
         sim.stop()
 
 
+def unpause_once_matched(probe, processes) -> None:
+    """Unpause the paused sim once its joint_states writer has matched the
+    monitor's reader and this probe's (the sim's diagnostics count them)."""
+    probe.wait_for(lambda: probe.node.count_subscribers('/joint_states') >= 2
+                   and probe.sim_values.get('subscribers_joint_states') == '2',
+                   'the monitor and the probe on joint_states', STARTUP_TIMEOUT, processes)
+    probe.pause_sim(False, processes)
+
+
+def wait_for_monitor_at(probe, sim_time: float, processes) -> dict:
+    """Wait until the monitor's freshness status reports `sim_time`, the last
+    sample the probe got: the monitor has taken every sample up to it. Its values."""
+    def values():
+        values = probe.last(FRESHNESS)[2]
+        return values if float(values.get('sim_time') or 'nan') >= sim_time - 1e-6 else None
+    return probe.wait_for(values, f'the monitor to report sim time {sim_time:.6f} s', TIMEOUT,
+                          processes)
+
+
 def test_samples_the_monitor_never_got_are_counted_and_warn(probe, tmp_path):
     """The sim drops a seeded quarter of its samples (fault_drop_fraction): the
     monitor counts exactly the stamps missing between those it received, the
@@ -436,15 +457,10 @@ def test_samples_the_monitor_never_got_are_counted_and_warn(probe, tmp_path):
                   '-p', 'start_paused:=true')
     both = (monitor, sim)
     try:
-        probe.wait_for(lambda: probe.node.count_subscribers('/joint_states') >= 2
-                       and probe.sim_values.get('subscribers_joint_states') == '2',
-                       'the monitor and the probe on joint_states', STARTUP_TIMEOUT, both)
-        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both,
-                          idempotent=True).success
+        unpause_once_matched(probe, both)
         probe.wait_for(lambda: probe.joints and probe.joints[-1][1] >= 1.0, '1 s of sim time',
                        TIMEOUT, both)
-        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=True), both,
-                          idempotent=True).success
+        probe.pause_sim(True, both)
         time.sleep(0.3)  # the samples in flight
         periods = [round(t * 100) for _, t, *_ in probe.joints]  # publish_rate 100 Hz
         assert periods == sorted(set(periods)), 'the probe missed or reordered samples'
@@ -470,16 +486,6 @@ def test_samples_the_monitor_never_got_are_counted_and_warn(probe, tmp_path):
         sim.stop()
 
 
-def wait_for_monitor_at(probe, sim_time: float, processes) -> dict:
-    """Wait until the monitor's freshness status reports `sim_time`, the last
-    sample the probe got: the monitor has taken every sample up to it. Its values."""
-    def values():
-        values = probe.last(FRESHNESS)[2]
-        return values if float(values.get('sim_time') or 'nan') >= sim_time - 1e-6 else None
-    return probe.wait_for(values, f'the monitor to report sim time {sim_time:.6f} s', TIMEOUT,
-                          processes)
-
-
 def test_samples_queued_while_the_monitor_is_stalled_are_all_checked(probe, tmp_path):
     """SIGSTOP the monitor for 0.5 s, 50 samples at publish_rate 100 Hz: once
     SIGCONT it takes them all from its reader's history (depth 1000) and
@@ -493,11 +499,7 @@ def test_samples_queued_while_the_monitor_is_stalled_are_all_checked(probe, tmp_
     both = (monitor, sim)
     stopped = False
     try:
-        probe.wait_for(lambda: probe.node.count_subscribers('/joint_states') >= 2
-                       and probe.sim_values.get('subscribers_joint_states') == '2',
-                       'the monitor and the probe on joint_states', STARTUP_TIMEOUT, both)
-        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=False), both,
-                          idempotent=True).success
+        unpause_once_matched(probe, both)
         probe.wait_for(lambda: probe.joints and probe.joints[-1][1] >= 0.3, '0.3 s of sim time',
                        TIMEOUT, both)
         os.kill(monitor.pid, signal.SIGSTOP)
@@ -507,8 +509,7 @@ def test_samples_queued_while_the_monitor_is_stalled_are_all_checked(probe, tmp_
         stopped = False
         probe.wait_for(lambda: probe.joints[-1][1] >= stopped_at + 0.8, '0.8 s more',
                        TIMEOUT, both)
-        assert probe.call(SetBool, '/blade_sim/pause', SetBool.Request(data=True), both,
-                          idempotent=True).success
+        probe.pause_sim(True, both)
         time.sleep(0.3)  # the samples in flight
         periods = [round(t * 100) for _, t, *_ in probe.joints]  # publish_rate 100 Hz
         assert periods == list(range(periods[0], periods[-1] + 1)), 'the probe missed samples'
