@@ -6,8 +6,9 @@ given in FIELDS, so the ROS descriptors and this validation never disagree.
 
 EXTENSION_FIELDS are the richer model's switches (dry friction, an inclined
 rod, a shaft coupled to the bead; richer_model.py), all off by default so the
-paper's cases stay exact. They are a table of their own because the nodes do
-not declare them yet: ALL_FIELDS is both tables, what RigParams holds.
+paper's cases stay exact. They are a table of their own so that the paper's
+fields can be told from them (the closed form takes only those); ALL_FIELDS is
+both tables, what RigParams holds and what the nodes declare.
 """
 from __future__ import annotations
 

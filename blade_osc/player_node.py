@@ -114,9 +114,11 @@ class PlayerNode(Node):
 
 
 def parse_args(argv):
+    # The module docstring as the description, as the ROS nodes' --help prints
+    # theirs: what the player subscribes to and publishes, and when.
     parser = argparse.ArgumentParser(
-        prog='player', description='Play a brake-torque or omega profile onto the rig in sim '
-        'time. ROS arguments go after --ros-args.')
+        prog='player', description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog='ROS arguments go after --ros-args: -p resend_period:=0.1, -r __ns:=/rig1.')
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument('--scenario', choices=scenario_names(),
                         help="a paper scenario: its constant brake torque for its duration")

@@ -110,10 +110,11 @@ class RecordNode(Node):
 
 
 def parse_args(argv):
+    # The module docstring as the description, as the ROS nodes' --help prints
+    # theirs: what is subscribed, with which QoS, and how the bag is closed.
     parser = argparse.ArgumentParser(
-        prog='record', description='Record topics into a rosbag2 bag (MCAP storage), as '
-        '`ros2 bag record -o`. Ctrl-C stops and closes the bag. ROS arguments go after '
-        '--ros-args.')
+        prog='record', description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog='ROS arguments go after --ros-args: -r __ns:=/rig1, -p use_sim_time:=true.')
     parser.add_argument('-o', '--output', type=Path,
                         help='bag directory to create (default: rosbag2_<date>-<time>)')
     parser.add_argument('topics', nargs='*', default=list(DEFAULT_TOPICS),

@@ -1255,6 +1255,22 @@ def test_help_prints_the_executable_docstring_and_starts_no_node(module, first_l
     assert '[INFO]' not in result.stderr + result.stdout, result.stderr[-2000:]
 
 
+@pytest.mark.parametrize('module, first_line, subject', [
+    ('player_node', 'blade_player: plays a command profile', 'reliable, depth 10'),
+    ('record_node', 'blade_record: records topics into a rosbag2 bag', 'deep history (10000)'),
+])
+def test_help_of_the_argparse_tools_includes_their_docstring(module, first_line, subject):
+    """player and record parse their own options first: their --help used to
+    print only the options, not what they subscribe to and publish."""
+    result = subprocess.run([sys.executable, '-m', f'blade_osc.{module}', '--help'],
+                            capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.startswith('usage: '), result.stdout[:200]
+    assert first_line in result.stdout and subject in result.stdout, result.stdout[:2000]
+    assert '--ros-args' in result.stdout
+    assert '[INFO]' not in result.stderr + result.stdout, result.stderr[-2000:]
+
+
 def test_bad_configurations_refuse_to_start_naming_the_problem(sims, tmp_path):
     sims.stop()  # none of these may meet a running sim
     cases = {
