@@ -417,6 +417,13 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
         rp.wait_until(lambda: probe.messages('/blade_sim/interlocked')
                       and probe.messages('/blade_sim/interlocked')[-1].data,
                       'the sim latched by the inactive monitor', alive=processes.assert_alive)
+        # Its ~/reset while inactive publishes nothing (README, Monitor): the sim
+        # stays latched. A release would arrive within DDS latency, ms here.
+        Lifecycle.call(reset, Trigger.Request(), idempotent=True)
+        time.sleep(1.0)
+        assert probe.messages('/blade_sim/interlocked')[-1].data is True, \
+            "an inactive monitor's ~/reset released the sim"
+        assert len(probe.messages('/blade_monitor/safe')) == before[1], 'published while inactive'
         assert life.transition(Transition.TRANSITION_ACTIVATE)  # publishes ~/safe again at once
         rp.wait_until(lambda: len(probe.messages('/blade_monitor/safe')) > before[1],
                       '~/safe after activating again', alive=processes.assert_alive)
