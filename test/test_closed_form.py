@@ -62,11 +62,24 @@ def relative_error(value, reference):
     return np.max(np.abs(value - reference)) / np.max(np.abs(reference))
 
 
+def pointwise_error(p, x, v, x_ref, v_ref):
+    """max over t of the error in (x, x'/rate) relative to the state's size there,
+    max(|x|, |x'|/rate): a growing solution (transient IV reaches |x| ~ 1e14 in 10 s)
+    is checked where it is small too, which a tolerance relative to max|x| is not."""
+    rate = math.sqrt(p.k2 / p.mass + p.omega0 ** 2 + abs(p.brake_torque / p.shaft_inertia)
+                     + (p.damping / p.mass) ** 2)
+    size = np.maximum(np.abs(x_ref), np.abs(v_ref) / rate)
+    return float(np.max(np.maximum(np.abs(x - x_ref), np.abs(v - v_ref) / rate) / size))
+
+
 def assert_matches_dop853(p, t, tol=1e-8):
+    """<= tol relative to max|x| and max|x'| over t, and pointwise relative to the
+    state's size at each t."""
     x, v = closed_form(p, t)
     x_ref, v_ref = dop853(p, t)
     assert relative_error(x, x_ref) <= tol, relative_error(x, x_ref)
     assert relative_error(v, v_ref) <= tol, relative_error(v, v_ref)
+    assert pointwise_error(p, x, v, x_ref, v_ref) <= tol, pointwise_error(p, x, v, x_ref, v_ref)
 
 
 def paper_basis(A, q, omega0, k2m, t, value_only=False):
@@ -109,7 +122,8 @@ def paper_args(p):
 @pytest.mark.parametrize('damping', DAMPINGS)
 @pytest.mark.parametrize('name', SCENARIOS)
 def test_matches_dop853_over_scenario_span(name, damping):
-    """<= 1e-8 of max|x| (and of max|x'|) over [0, duration]."""
+    """<= 1e-8 of max|x| (and of max|x'|) over [0, duration], and of the state's size
+    at each output time."""
     scenario = load_scenario(name, damping=damping)
     t = np.linspace(0.0, scenario.duration, POINTS.get(name, 101))
     assert_matches_dop853(scenario.params, t)

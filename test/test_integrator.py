@@ -109,6 +109,15 @@ def params(name, **changes):
     return load_scenario(name, **changes).params
 
 
+def heavier(p, factor=2.5):
+    """The same motion per unit mass with a bead `factor` times heavier: k1, k2,
+    damping and the axial force scaled with the mass. Every scenario has m = 1 kg,
+    where a missing division by m (or a missing factor m in R_y, R_z) changes
+    nothing; here it changes k2/m from 10 to 25 1/s^2, R_y by 2.5x."""
+    return p.replace(mass=p.mass * factor, k1=p.k1 * factor, k2=p.k2 * factor,
+                     damping=p.damping * factor, axial_force=p.axial_force * factor)
+
+
 def max_errors(traj, ref):
     y = ref(traj.t)
     return {name: float(np.max(np.abs(getattr(traj, name) - y[i])))
@@ -131,11 +140,14 @@ def test_scenarios_are_the_ones_these_tests_assume():
         assert p.replace(k2=10.0, brake_torque=0.3, axial_force=0.0) == RigParams()
 
 
+@pytest.mark.parametrize('heavy', [False, True])
 @pytest.mark.parametrize('damping', DAMPINGS)
 @pytest.mark.parametrize('name', ['transient_i', 'transient_ii', 'transient_iii',
                                   'transient_v', 'forced'])
-def test_simulate_matches_dop853(name, damping):
+def test_simulate_matches_dop853(name, damping, heavy):
+    """heavy: the scenario with a 2.5 kg bead (heavier), the reference's m with it."""
     p = params(name, damping=damping)
+    p = heavier(p) if heavy else p
     traj = simulate(p, 10.0, 1e-3)
     ref = Reference(p, 10.0, exit=True)
     # Same exit decision; where both leave the rod, the same exit time.
@@ -215,10 +227,20 @@ def test_no_exit_for_transient_i():
 
 # -- reactions ------------------------------------------------------------------
 
-@pytest.mark.parametrize('name,t_end', [('transient_i', 15.0), ('transient_iii', 10.0),
-                                        ('transient_iv', 10.0), ('forced', 10.0)])
-def test_reactions_match_reference(name, t_end):
+def away_from_the_stop(p, t):
+    """omega_dot is discontinuous at a brake's stop: the samples to compare it at."""
+    if p.brake_torque <= 0.0:
+        return np.ones(t.size, bool)
+    return np.abs(t - p.omega0 * p.shaft_inertia / p.brake_torque) > 1e-9
+
+
+@pytest.mark.parametrize('heavy', [False, True])
+@pytest.mark.parametrize('name,t_end', [('transient_i', 15.0), ('transient_ii', 10.0),
+                                        ('transient_iii', 10.0), ('transient_iv', 10.0),
+                                        ('transient_v', 10.0), ('forced', 10.0)])
+def test_reactions_match_reference(name, t_end, heavy):
     p = params(name, z0=0.05, zdot0=-0.3)
+    p = heavier(p) if heavy else p
     traj = simulate(p, t_end, 1e-3)
     ref = Reference(p, t_end, exit=True)
     theta, x, xdot, z, zdot = ref(traj.t)
@@ -227,8 +249,7 @@ def test_reactions_match_reference(name, t_end):
     zddot = -p.k1 / p.mass * z - p.gravity
     R_y = p.mass * (2.0 * omega * xdot + omega_dot * x)
     R_z = p.mass * p.gravity + p.mass * zddot
-    # omega_dot is discontinuous at the stop: compare away from it
-    keep = np.abs(traj.t - 10.0) > 1e-9 if name == 'transient_i' else slice(None)
+    keep = away_from_the_stop(p, traj.t)
     assert np.max(np.abs(traj.omega - omega)) <= 1e-12
     assert np.max(np.abs(traj.omega_dot[keep] - omega_dot[keep])) <= 1e-12
     assert np.max(np.abs(traj.R_y[keep] - R_y[keep])) <= 1e-8
@@ -453,16 +474,37 @@ def test_simulate_equals_stepping(name):
         assert np.max(np.abs(stepped - batch[:n])) <= 1e-12 * scale
 
 
-def test_simulate_matches_closed_form_on_transient_i():
-    """The issue's anchor: simulate() at dt = 1 ms against the paper's closed
-    form (mpmath) on transient I over [0, 10] s, to <= 1e-9 absolute."""
+# Measured at dt = 1 ms, 201 samples each: <= 3.7e-11 m in x and 6.1e-11 m/s in x'
+# (transient III, damping 0; the others <= 2e-11); a 5 ms step gives ~2e-8 there.
+TOL_CLOSED_FORM_X, TOL_CLOSED_FORM_V = 1e-10, 2e-10
+
+
+@pytest.mark.parametrize('name,damping,heavy',
+                         [(name, damping, False) for name in
+                          ('transient_i', 'transient_ii', 'transient_iii', 'transient_iv',
+                           'transient_v', 'forced') for damping in DAMPINGS]
+                         + [(name, 1.0, True) for name in ('transient_i', 'transient_iv',
+                                                           'forced')])
+def test_simulate_matches_the_closed_form(name, damping, heavy):
+    """The issue's anchor: simulate() at dt = 1 ms against the paper's closed form
+    (mpmath) over each transient's span on the rod (to its exit, if any), in x, x'
+    and R_y. R_y is formed here from the closed form's x, x' and the law written
+    above (omega_ref), so a wrong reaction formula in blade_osc cannot hide."""
     from blade_osc.closed_form import closed_form
-    p = load_scenario('transient_i').params
+    p = params(name, damping=damping)
+    p = heavier(p) if heavy else p
     trajectory = simulate(p, 10.0, 1e-3)
-    samples = trajectory.t[::50]  # 201 points; mpmath costs ~ms each
-    x, xdot = closed_form(p, samples)
-    assert np.max(np.abs(trajectory.x[::50] - x)) <= 1e-9
-    assert np.max(np.abs(trajectory.xdot[::50] - xdot)) <= 1e-9
+    pick = slice(None, None, 50)  # 201 points over 10 s; mpmath costs ~ms each
+    t = trajectory.t[pick]
+    x, xdot = closed_form(p, t)
+    assert np.max(np.abs(trajectory.x[pick] - x)) <= TOL_CLOSED_FORM_X
+    assert np.max(np.abs(trajectory.xdot[pick] - xdot)) <= TOL_CLOSED_FORM_V
+    omega = np.array([omega_ref(p, time) for time in t])
+    omega_dot = np.array([omega_dot_ref(p, time) for time in t])
+    R_y = p.mass * (2.0 * omega * xdot + omega_dot * x)
+    keep = away_from_the_stop(p, t)
+    # |R_y error| <= m (2 |omega| TOL_V + |omega_dot| TOL_X), |omega| <= 6 rad/s here.
+    assert np.max(np.abs(trajectory.R_y[pick][keep] - R_y[keep])) <= p.mass * 3e-9
 
 
 def test_bead_position_in_the_fixed_frame():
@@ -529,17 +571,32 @@ def _law_off_the_grid():
     return OmegaRamp(0.0, 3.0, -3.7, 0.5)
 
 
+# _law_off_the_grid written out: omega = max(3 - 3.7 t, 0.5), reached at 2.5/3.7 s.
+OFF_GRID_STOP = 2.5 / 3.7
+
+
+def off_grid_omega(t):
+    return max(3.0 - 3.7 * t, 0.5)
+
+
+def off_grid_angle(t):
+    """The integral of off_grid_omega from 0 to t >= OFF_GRID_STOP."""
+    return 3.0 * OFF_GRID_STOP - 1.85 * OFF_GRID_STOP ** 2 + 0.5 * (t - OFF_GRID_STOP)
+
+
 def _reference_split_at_the_stop(p, law, t_end):
-    """DOP853 (rtol 1e-13) on each side of the law's stop, x'' + A x' +
-    (k2/m - omega^2) x = f written out here."""
+    """DOP853 (rtol 1e-13) on each side of the stop, x'' + A x' + (k2/m - omega^2) x
+    = f and the law (off_grid_omega) written out here, not taken from `law`."""
+    assert law.t_stop == pytest.approx(OFF_GRID_STOP, abs=1e-15)
+
     def rhs(t, y):
-        omega = law.at(t)[0]
+        omega = off_grid_omega(t)
         return [y[1], p.axial_force / p.mass - p.damping / p.mass * y[1]
                 - (p.k2 / p.mass - omega * omega) * y[0]]
-    first = solve_ivp(rhs, (0.0, law.t_stop), [p.x0, p.v0], method='DOP853', rtol=1e-13,
+    first = solve_ivp(rhs, (0.0, OFF_GRID_STOP), [p.x0, p.v0], method='DOP853', rtol=1e-13,
                       atol=1e-15)
-    second = solve_ivp(rhs, (law.t_stop, t_end), first.y[:, -1], method='DOP853', rtol=1e-13,
-                       atol=1e-15)
+    second = solve_ivp(rhs, (OFF_GRID_STOP, t_end), first.y[:, -1], method='DOP853',
+                       rtol=1e-13, atol=1e-15)
     return second.y[:, -1]
 
 
@@ -574,7 +631,7 @@ def test_simulate_splits_the_step_the_law_stops_in_as_stepping_does():
     for stepped, batch in zip(np.array(rows).T, (trajectory.theta, trajectory.x,
                                                  trajectory.xdot, trajectory.z, trajectory.zdot)):
         assert np.max(np.abs(stepped - batch)) <= 1e-12 * np.max(np.abs(stepped))
-    assert trajectory.theta[-1] == pytest.approx(law.angle(3.0), abs=1e-12)  # exact for a ramp
+    assert trajectory.theta[-1] == pytest.approx(off_grid_angle(3.0), abs=1e-12)  # exact for a ramp
 
 
 def _run_laws():

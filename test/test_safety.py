@@ -1,7 +1,11 @@
 """The safety monitor's logic (blade_osc.safety), without ROS.
 
-Forecasts are checked against simulate(), the core's batch integrator at
-dt = 1 ms with its own exit location, so the two share only the equations.
+Forecasts are checked against simulate() at dt = 1 ms with its own exit
+location. Both step RigIntegrator (the same RK4 stages, omega laws and
+reactions), so those tests check the forecast's step, horizon and crossing
+location, not the model: simulate() is checked against an independent DOP853
+reference in test_integrator.py, and the forecast itself once below
+(test_forecast_exit_time_against_an_independent_integrator).
 """
 import math
 import random
@@ -186,6 +190,33 @@ def test_forecast_agrees_with_simulate(x0, v0, torque):
     else:
         assert result.limit == 'position'
         assert result.time_to_limit == pytest.approx(trajectory.t_exit, abs=1e-5)
+
+
+@pytest.mark.parametrize('damping', [0.0, 1.0, 2.0])
+def test_forecast_exit_time_against_an_independent_integrator(damping):
+    """Transient IV's time to |x| = L from the forecast against DOP853 on the
+    x-equation written here: x'' = (axial_force - damping x' - (k2 - m omega^2) x)/m,
+    omega = omega0 - (M_f/J_z) t (driven: no stop)."""
+    from scipy.integrate import solve_ivp
+    p = IV.replace(damping=damping)
+    assert p.brake_torque < 0  # driven, so the law needs no stop
+
+    def rhs(t, y):
+        omega = p.omega0 - p.brake_torque / p.shaft_inertia * t
+        return [y[1], (p.axial_force - p.damping * y[1] - (p.k2 - p.mass * omega ** 2) * y[0])
+                / p.mass]
+
+    def leaves(t, y):
+        return abs(y[0]) - p.half_length
+    leaves.terminal = True
+    solution = solve_ivp(rhs, (0.0, 3.0), [p.x0, p.v0], method='DOP853', rtol=1e-12,
+                         atol=1e-14, events=leaves)
+    t_exit = float(solution.t_events[0][0])
+    result = forecast(MonitorConfig(rig=p, ry_limit=1e6), start_state(p))  # position only
+    assert result.limit == 'position'
+    # The forecast steps 5 ms with RK4 and locates the crossing within its step.
+    assert result.time_to_limit == pytest.approx(t_exit, abs=1e-5), (result.time_to_limit,
+                                                                       t_exit)
 
 
 @pytest.mark.parametrize('torque', [-2.0, -3.0, -5.0])

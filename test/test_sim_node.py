@@ -63,7 +63,10 @@ SIM_STATUS = 'blade_sim: simulator'
 JOINT_NAMES = ['rotor_joint', 'bead_joint', 'lift_joint']
 STARTUP_TIMEOUT = 60.0  # s: importing rclpy and scipy on a loaded machine
 TIMEOUT = 15.0  # s: any other wait
-TOL_X = 1e-6  # m, m/s: sim against the closed form
+# m, m/s: the sim against the closed form (and z against its cosine). Measured at the
+# default 1 kHz integration: <= 2.5e-11 (z; x ~1e-12). It was 1e-6, which a sim
+# integrating at 40 Hz would pass; at 100 Hz transient I's x is 1.3e-9 off.
+TOL_X = 1e-10
 
 
 def _level(value) -> int:
