@@ -270,6 +270,12 @@ def forecast(config: MonitorConfig, state: RigState, command=None,
         if brake_from is not None and integrator.t >= brake_from - 1e-9:
             integrator.apply_brake_torque(config.max_brake_torque)
             brake_from = None
+            # The brake changes omega' at once, and R_y = m (2 omega x' + omega' x)
+            # jumps with it: past ry_limit, that instant is the crossing (and the
+            # search below needs the excess below 0 at the step's start; a jump
+            # past it made brentq raise and the monitor exit).
+            if reaction_excess(integrator.t, integrator.state) > 0.0:
+                return result(integrator.t - state.t, 'reaction')
         t_before, before = integrator.t, tuple(integrator.state)
         if integrator.step():
             break  # diverged without crossing: cannot happen for a finite horizon

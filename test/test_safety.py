@@ -219,6 +219,42 @@ def test_forecast_exit_time_against_an_independent_integrator(damping):
                                                                        t_exit)
 
 
+def test_a_timeout_brake_that_makes_r_y_jump_past_the_limit_is_the_crossing():
+    """The timeout's brake changes omega' at once, and R_y = m (2 omega x' + omega' x)
+    jumps with it (here by m * 10 rad/s^2 * x). A jump past ry_limit used to reach
+    brentq with the same sign at both ends of the step: ValueError, and the monitor
+    process exited, up to forecast_horizon before anything was wrong. The same state
+    without the timeout crosses nothing in the horizon."""
+    state = RigState(10.0, 0.5, 0.66, 0.83, 0.0, 0.0, 3.0)
+    config = MonitorConfig(command_timeout=1.5)
+    assert forecast(config, state, ('omega_cmd', 3.0)).limit is None
+    result = forecast(config, state, ('omega_cmd', 3.0), brake_from=11.32)
+    assert result.limit == 'reaction'
+    assert result.time_to_limit == pytest.approx(1.32, abs=1e-9)
+    # Through the monitor, as the node's tick calls it (the sequence that raised).
+    monitor = SafetyMonitor(config)
+    monitor.on_joint_state(0.0, RigState(9.82, 0.0, 0.6, 0.8, 0.0, 0.0, 3.0))
+    monitor.on_command('omega_cmd', 3.0)
+    monitor.on_joint_state(0.18, state)
+    monitor.on_reaction(0.18, 4.98, 10.0)
+    assert monitor.update_forecast().crossing_time == pytest.approx(11.32, abs=1e-9)
+
+
+def test_forecasts_with_a_timeout_brake_never_raise():
+    """Seeded states inside the limits, commands and brake times: before the fix
+    above, 8 of these 600 forecasts raised."""
+    config = MonitorConfig(command_timeout=0.5)
+    rng = random.Random(7)
+    for _ in range(600):
+        state = RigState(10.0, 0.0, rng.uniform(-0.8, 0.8), rng.uniform(-2.0, 2.0), 0.0, 0.0,
+                         rng.uniform(0.0, 6.0))
+        command = (('omega_cmd', rng.uniform(0.0, 6.0)) if rng.random() < 0.5
+                   else ('brake_torque', rng.uniform(-3.0, 3.0)))
+        result = forecast(config, state, command, brake_from=10.0 + rng.uniform(0.0, 1.9))
+        assert result.limit in (None, 'position', 'reaction')
+        assert result.time_to_limit is None or 0.0 <= result.time_to_limit <= 2.0
+
+
 @pytest.mark.parametrize('torque', [-2.0, -3.0, -5.0])
 def test_forecast_of_a_coupled_shaft_follows_its_torque_and_reaction(torque):
     """With couple_shaft the drive's torque also works against the bead's
