@@ -407,6 +407,13 @@ class MonitorSteps(Entities):
                 and time.monotonic() - core.first_received <= core.config.stale_timeout)
 
     def _on_reset(self, request, response):
+        if not self.active:
+            # An inactive monitor publishes nothing, and a release it recorded
+            # would go out at its activation unchecked against the rig's latch.
+            response.success = False
+            response.message = 'refused: the monitor is not active (activate it, then reset)'
+            self.get_logger().warning(f'~/reset: {response.message}')
+            return response
         response.success, response.message = self.core.reset_interlock(time.monotonic())
         # Two call sites: rclpy refuses one call site logging at two severities.
         if response.success:
@@ -415,7 +422,8 @@ class MonitorSteps(Entities):
             self.get_logger().warning(f'~/reset: {response.message}')
         if self.core.interlock.latched:
             self._brake()
-        self._interlocked = None  # published whatever it is: the reset of a latch left behind
+        if self.core.config.interlock == 'brake':  # 'none' commands no interlock
+            self._interlocked = None  # published whatever it is: the reset of a latch left behind
         self._evaluate(publish=True)
         return response
 

@@ -604,17 +604,26 @@ class SafetyMonitor:
         return Assessment(statuses, safe, tripped)
 
     def reset_interlock(self, now: float) -> tuple[bool, str]:
-        """Release the interlock; it re-latches at once if its condition holds.
-        Returns (released, message)."""
+        """Release the interlock; it re-latches at once if its condition holds,
+        or if it is latched and no data has arrived yet (a latch taken over
+        from the rig before any sample: nothing shows the rig is safe).
+        Returns (released, message). In interlock mode 'none' the monitor does
+        not command the interlock, so it refuses and changes nothing: its
+        reset used to publish a release that freed a latch it never checked."""
+        if self.config.interlock == 'none':
+            return False, ('refused: interlock is none, so this monitor does not command the '
+                           "rig's interlock (set interlock to brake, which takes a latch the "
+                           'rig reports over, then reset)')
         # The node publishes the latch after a reset whatever it is: from now
         # on the rig's latch is this monitor's.
         self.interlock_decided = True
         self.released_at = now
-        if self.config.interlock == 'none':
-            return True, 'interlock is none: nothing to release'
         was_latched = self.interlock.latched
         self.interlock.release()
         reason = self.latch_condition(now)
+        if reason is None and was_latched and self.first_received is None:
+            reason = ('no joint_states or reaction_wrench received yet: the state of the rig '
+                      'is unknown')
         if reason:
             self._trip(reason)
             return False, f're-latched at once: {reason}'

@@ -417,9 +417,11 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
         rp.wait_until(lambda: probe.messages('/blade_sim/interlocked')
                       and probe.messages('/blade_sim/interlocked')[-1].data,
                       'the sim latched by the inactive monitor', alive=processes.assert_alive)
-        # Its ~/reset while inactive publishes nothing (README, Monitor): the sim
-        # stays latched. A release would arrive within DDS latency, ms here.
-        Lifecycle.call(reset, Trigger.Request(), idempotent=True)
+        # Its ~/reset while inactive is refused and publishes nothing (README,
+        # Monitor): the sim stays latched. A release would arrive within DDS
+        # latency, ms here.
+        response = Lifecycle.call(reset, Trigger.Request(), idempotent=True)
+        assert not response.success and 'not active' in response.message, response.message
         time.sleep(1.0)
         assert probe.messages('/blade_sim/interlocked')[-1].data is True, \
             "an inactive monitor's ~/reset released the sim"

@@ -675,6 +675,21 @@ def test_a_dead_sims_latch_report_is_not_taken_over(probe, tmp_path):
         dead.publish(Bool(data=True))
         probe.wait_for(lambda: forecast('rig_interlocked') == 'true',
                        "the monitor holding the stand-in's report", STARTUP_TIMEOUT, processes)
+        # In interlock none it commands no interlock: its ~/reset is refused and
+        # publishes nothing. It used to answer "nothing to release" and publish a
+        # false on ~/interlock, which released the sim's latch unchecked.
+        commanded = []
+        listener = probe.node.create_subscription(
+            Bool, '/blade_monitor/interlock', lambda msg: commanded.append(msg.data), SAFE_QOS)
+        probe.wait_for(lambda: probe.node.count_publishers('/blade_monitor/interlock') >= 1,
+                       "the monitor's ~/interlock writer", TIMEOUT, processes)
+        response = probe.call(Trigger, '/blade_monitor/reset', Trigger.Request(), processes)
+        assert not response.success and 'interlock is none' in response.message, response
+        deadline = time.monotonic() + 1.0  # a publish would arrive within DDS latency
+        while time.monotonic() < deadline:
+            probe.executor.spin_once(timeout_sec=0.05)
+        assert commanded == [], commanded
+        probe.node.destroy_subscription(listener)
         probe.node.destroy_publisher(dead)
         probe.wait_for(lambda: forecast('rig_interlocked') == '',
                        'the report forgotten with its publisher', TIMEOUT, processes)

@@ -413,7 +413,28 @@ def test_interlock_none_reports_but_never_latches():
     assessment = monitor.assess(5.0)
     assert assessment.levels[0] == ERROR and assessment.levels[2] == STALE
     assert not assessment.tripped and not monitor.interlock.latched and not assessment.safe
-    assert monitor.reset_interlock(5.0) == (True, 'interlock is none: nothing to release')
+    # It commands no interlock, so its reset is refused and changes nothing (it used to
+    # succeed, and the node then published a release of whatever the rig had latched).
+    released, message = monitor.reset_interlock(5.0)
+    assert not released and 'interlock is none' in message
+    assert not monitor.interlock_decided and monitor.released_at is None
+
+
+def test_a_latch_taken_over_before_any_data_is_not_released_by_a_reset():
+    """A latch the rig reports, taken over before any sample arrived: nothing shows
+    the rig is safe (its streams may not reach this monitor, or the sim halted), so
+    a reset keeps it. It used to release it, and with no data the monitor could
+    not go STALE after either. Once data arrives, the reset releases it."""
+    monitor = SafetyMonitor(MonitorConfig())
+    assert monitor.on_rig_interlock(True, now=5.0) and monitor.interlock.latched
+    released, message = monitor.reset_interlock(6.0)
+    assert not released and 'no joint_states or reaction_wrench received yet' in message
+    assert monitor.interlock.latched
+    # Not latched and no data: nothing to release, nothing latched.
+    assert SafetyMonitor(MonitorConfig()).reset_interlock(6.0) == (True,
+                                                                   'interlock was not latched')
+    fed(monitor, 7.0, x=0.2, t=7.0)
+    assert monitor.reset_interlock(7.0) == (True, 'interlock released')
 
 
 def test_interlock_cannot_be_turned_off_while_latched():
@@ -578,9 +599,15 @@ def test_a_decided_monitor_takes_over_a_latch_that_outlasts_the_echo_window():
     assert inactive.take_over_rig_latch(9.0) and inactive.interlock.latched
     # In interlock none, nothing is taken over, however long it holds.
     none = fed(SafetyMonitor(MonitorConfig(interlock='none')), 0.0)
-    assert none.reset_interlock(1.0) == (True, 'interlock is none: nothing to release')
+    assert not none.reset_interlock(1.0)[0]
     none.on_rig_interlock(True, now=2.0)
     assert not none.take_over_rig_latch(100.0) and not none.interlock.latched
+    # Turned to brake, it takes the latch over at once (its refused reset decided
+    # nothing), and only then can a reset release it.
+    none.set_config(none.config.replace(interlock='brake'))
+    assert none.take_over_rig_latch(101.0) and "previous monitor's" in none.interlock.reason
+    fed(none, 102.0, x=0.2, t=102.0)
+    assert none.reset_interlock(102.0) == (True, 'interlock released')
 
 
 def test_commands_feed_the_forecast_and_refused_ones_are_ignored():
