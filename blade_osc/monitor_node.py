@@ -38,6 +38,7 @@ whatever /clock does; the forecast is in sim time (header stamps).
 """
 from __future__ import annotations
 
+import math
 import time
 
 from .dds import use_loopback_profile
@@ -84,6 +85,11 @@ TOPIC_PARAMETERS = {
 }
 TICK_PERIOD = 0.1  # s, steady: forecast, freshness, and the latched brake re-sent at 10 Hz
 DIAGNOSTICS_PERIOD = 1.0  # s, steady
+# This monitor latched and the sim reports no latch for this long (DDS latency
+# is ms): another writer released it, or the sim does not listen. The latch is
+# then published again, every REASSERT_PERIOD while that lasts.
+REASSERT_AFTER = 0.5  # s, steady
+REASSERT_PERIOD = 1.0  # s, steady
 
 
 def package_defaults() -> dict:
@@ -119,6 +125,8 @@ class MonitorSteps(Entities):
         # published before the latch changes: a monitor started anew must not
         # release a latch its predecessor left in the sim; ~/reset does.
         self._interlocked = False
+        self._unobeyed_since = None  # steady time the sim began reporting no latch while latched
+        self._reasserted_at = -math.inf
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -354,6 +362,31 @@ class MonitorSteps(Entities):
         self._evaluate()
         if self.core.interlock.latched:
             self._brake()
+        self._reassert_unobeyed_latch()
+
+    def _reassert_unobeyed_latch(self) -> None:
+        """This monitor holds its latch and the sim reports none: the sim takes
+        a release from any live writer on its interlock topic (a second
+        monitor's ~/reset, a user's node), or does not listen. Publish the
+        latch again (the sim latches on it; a repeat changes nothing there),
+        so that a release needs every monitor's ~/reset, not just one."""
+        now = time.monotonic()
+        if not (self.active and self.core.interlock.latched
+                and self.core.rig_interlocked is False):
+            self._unobeyed_since = None
+            return
+        if self._unobeyed_since is None:
+            self._unobeyed_since = now
+        if (now - self._unobeyed_since < REASSERT_AFTER
+                or now - self._reasserted_at < REASSERT_PERIOD):
+            return
+        if self._reasserted_at < self._unobeyed_since:  # once an episode
+            self.get_logger().warning(
+                f'the sim reports no interlock while this monitor holds its latch '
+                f'({self.core.interlock.reason}): another writer released it, or the sim '
+                'does not listen; publishing the latch again')
+        self._reasserted_at = now
+        self._publish(self.interlock_pub, Bool(data=True))
 
     def _evaluate(self, publish: bool = False) -> None:
         """Assess now; publish the diagnostics if asked or if a level changed,

@@ -710,6 +710,43 @@ def test_a_dead_sims_latch_report_is_not_taken_over(probe, tmp_path):
         monitor.stop()
 
 
+def test_a_latch_released_by_another_writer_is_published_again(probe, tmp_path):
+    """The sim takes a release from any live writer on its interlock topic. While
+    this monitor holds its latch and the sim reports none (here a stand-in sim's
+    report turns false, as after a second monitor's ~/reset), the monitor
+    publishes its latch again after REASSERT_AFTER, so a release needs its own
+    ~/reset too. Before, it published its latch only when it changed."""
+    monitor = start_monitor(tmp_path)
+    processes = (monitor,)
+    commanded = []
+    listener = probe.node.create_subscription(
+        Bool, '/blade_monitor/interlock', lambda msg: commanded.append(msg.data), SAFE_QOS)
+    try:
+        stand_in = probe.node.create_publisher(Bool, '/blade_sim/interlocked', SAFE_QOS)
+        stand_in.publish(Bool(data=True))  # taken over at once: a previous monitor's latch
+        probe.wait_for(lambda: commanded == [True], "the monitor's latch", STARTUP_TIMEOUT,
+                       processes)
+        released = time.monotonic()
+        stand_in.publish(Bool(data=False))
+        probe.wait_for(lambda: len(commanded) >= 2, 'the latch published again', TIMEOUT,
+                       processes)
+        assert commanded[:2] == [True, True], commanded
+        assert time.monotonic() - released >= 0.5  # REASSERT_AFTER: not before
+        assert 'publishing the latch again' in monitor.log_path.read_text(errors='replace')
+        # Obeyed again (the sim reports its latch): no more repeats.
+        stand_in.publish(Bool(data=True))
+        time.sleep(0.3)
+        probe.executor.spin_once(timeout_sec=0.05)
+        count = len(commanded)
+        deadline = time.monotonic() + 2.0  # two REASSERT_PERIODs
+        while time.monotonic() < deadline:
+            probe.executor.spin_once(timeout_sec=0.05)
+        assert len(commanded) == count, commanded
+    finally:
+        probe.node.destroy_subscription(listener)
+        monitor.stop()
+
+
 def test_parameters_descriptors_and_initial_safe(probe, tmp_path):
     monitor = start_monitor(tmp_path)
     try:
