@@ -71,7 +71,11 @@ class PlayerNode(Node):
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.publisher = self.create_publisher(Float64, profile.topic, reliable)
         self.match_gate = MatchGate(self, self.publisher, MATCH_GRACE)
-        self.create_subscription(Clock, '/clock', self._on_clock, reliable)
+        # Best effort, as rclpy's TimeSource and rclcpp's ClockQoS read /clock: it
+        # matches the sim's reliable writer and a best-effort one alike (rosbag2's
+        # play --clock, other simulators), which a reliable reader would not.
+        clock_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.create_subscription(Clock, '/clock', self._on_clock, clock_qos)
         unit = TOPICS[profile.topic][0]
         self.get_logger().info(
             f'waiting for /clock to play {len(profile.times)} point(s) onto '

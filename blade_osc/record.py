@@ -16,7 +16,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-BAG_VERSION = 8  # the rosbag2 format of ROS 2 Jazzy
+BAG_VERSION = 8  # rosbag2's format of ROS 2 Iron, which Jazzy's rosbag2 reads too
 DEFAULT_TOPICS = ('joint_states', 'reaction_wrench', '/diagnostics', '/clock')
 NO_TIME = QosTime(0, 0)  # "default" deadline, lifespan and lease duration
 

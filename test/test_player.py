@@ -175,6 +175,46 @@ def test_commands_wait_for_every_subscriber_to_match_but_not_forever(monkeypatch
         context.try_shutdown()
 
 
+@needs_rclpy
+def test_a_best_effort_clock_drives_the_player():
+    """/clock as rosbag2's play --clock and most simulators publish it (rclcpp's
+    ClockQoS: best effort). The player's reader used to be reliable, which DDS
+    does not match with a best-effort writer: the player waited for /clock for good."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    from blade_osc import player_node
+    context = Context()
+    rclpy.init(context=context, args=[])
+    nodes = []
+    try:
+        clock_node = rclpy.create_node('player_test_clock', context=context)
+        nodes.append(clock_node)
+        clock_pub = clock_node.create_publisher(
+            Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+        player = player_node.PlayerNode(scenario_profile('transient_i'), context=context)
+        nodes.append(player)
+        rp.wait_until(lambda: clock_pub.get_subscription_count() == 1,
+                      "the player's /clock reader matched by a best-effort writer")
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(player)
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = 2, 500_000_000
+        deadline = time.monotonic() + 10.0
+        while player.start is None and time.monotonic() < deadline:
+            clock_pub.publish(msg)  # best effort: sent again until one arrives
+            executor.spin_once(timeout_sec=0.05)
+        assert player.start == 2_500_000_000, player.start  # t = 0 at that sample
+        executor.shutdown()
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        context.try_shutdown()
+
+
 # --------------------------------------------------------------------------
 # The executable against a real simulator.
 
