@@ -204,7 +204,7 @@ class MonitorSteps(Entities):
             f'interlock {config.interlock}, forecast {config.forecast_horizon:g} s')
 
     def _deactivate(self) -> None:
-        for timer in self._timers_made:
+        for timer in getattr(self, '_timers_made', ()):  # none before a first activate
             self.destroy_timer(timer)
         self._timers_made = []
         self.active = False

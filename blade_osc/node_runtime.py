@@ -174,17 +174,49 @@ class Managed:
             self.get_logger().error(f'configure failed: {error}')
             self._release()
             return TransitionCallbackReturn.FAILURE
+        except Exception:
+            self._log_failure('configure')
+            raise  # rclpy: ERROR, then on_error below
         self.get_logger().info('configured')
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state):
         result = super().on_activate(state)  # enables the lifecycle publishers first
-        self._activate()
+        try:
+            self._activate()
+        except Exception:
+            self._log_failure('activate')
+            raise
         return result
 
     def on_deactivate(self, state):
-        self._deactivate()
+        try:
+            self._deactivate()
+        except Exception:
+            self._log_failure('deactivate')
+            raise
         return super().on_deactivate(state)
+
+    def _log_failure(self, transition: str) -> None:
+        # rclpy turns an exception in a transition callback into ERROR and
+        # logs nothing of it (LifecycleNode.__execute_callback): say what it was.
+        import traceback
+        self.get_logger().error(f'{transition} failed:\n{traceback.format_exc()}')
+
+    def on_error(self, state):
+        """After a transition callback raised: stop what runs (the wake-up
+        thread included) and release what configure made, so that the
+        'unconfigured' state that follows holds nothing."""
+        from rclpy.lifecycle import TransitionCallbackReturn
+        try:
+            self._deactivate()  # whatever a failed activate had started, too
+        except Exception:
+            self._log_failure('deactivate after the error')
+        finally:
+            self._release()
+        self.get_logger().error(f'a transition from {state.label} failed: everything released, '
+                                'unconfigured')
+        return TransitionCallbackReturn.SUCCESS
 
     def on_cleanup(self, state):
         self._release()

@@ -306,6 +306,50 @@ def test_a_hung_writers_old_release_does_not_release_the_sims_latch(tmp_path):
         processes.stop_all()
 
 
+@pytest.mark.parametrize('module, node_class', [('sim_node', 'SimLifecycleNode'),
+                                                ('monitor_node', 'MonitorLifecycleNode')])
+def test_an_activate_that_raises_is_logged_and_leaves_nothing_running(module, node_class,
+                                                                       monkeypatch, capfd):
+    """rclpy turns an exception in a transition callback into ERROR and logs
+    nothing, and its default on_error goes to unconfigured as it is: a sim's
+    wake-up thread started before the exception kept integrating and
+    publishing. Now the traceback is logged and on_error releases everything."""
+    import importlib
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.lifecycle import TransitionCallbackReturn
+    node_module = importlib.import_module(f'blade_osc.{module}')
+    cls = getattr(node_module, node_class)
+    activate = cls._activate
+
+    def failing_activate(self):
+        activate(self)  # everything started, then a failure
+        raise RuntimeError('injected activate failure')
+    monkeypatch.setattr(cls, '_activate', failing_activate)
+    context = Context()
+    rclpy.init(context=context, args=[])
+    node = None
+    try:
+        node = cls(context=context)
+        topic = '/joint_states' if module == 'sim_node' else '/blade_monitor/safe'
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node.count_publishers(topic) == 1
+        assert node.trigger_activate() == TransitionCallbackReturn.ERROR
+        assert node._state_machine.current_state[1] == 'unconfigured'
+        assert not node.active
+        assert node.count_publishers(topic) == 0  # released
+        if module == 'sim_node':
+            assert node.wakeups is None  # the wake-up thread stopped
+        err = capfd.readouterr().err
+        assert 'activate failed' in err and 'injected activate failure' in err, err[-2000:]
+        assert 'everything released, unconfigured' in err, err[-2000:]
+    finally:
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()
+
+
 def test_sim_configure_fails_on_bad_parameters(tmp_path):
     from lifecycle_msgs.msg import Transition
     processes = rp.Processes()
