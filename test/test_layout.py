@@ -440,6 +440,19 @@ def test_an_executable_module_takes_fast_dds_before_rclpy_is_imported(module):
                             env=environ, timeout=60, cwd=REPO)
     assert result.returncode == 0, (result.returncode, result.stderr[-2000:])
     assert result.stdout.split() == ['rmw_fastrtps_cpp', 'rmw_fastrtps_cpp'], result.stdout
+    # Not silently: the user's shell said otherwise.
+    assert "RMW_IMPLEMENTATION=rmw_fastrtps_cpp (was 'rmw_cyclonedds_cpp')" in result.stderr, \
+        result.stderr[-2000:]
+
+
+def test_overrides_names_what_the_user_had_set():
+    from blade_osc.dds import overrides
+    assert overrides({}) == []
+    assert overrides({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
+                      'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}) == []
+    assert overrides({'ROS_LOCALHOST_ONLY': '1', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}) == [
+        "ROS_LOCALHOST_ONLY (was '1')",
+        "ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (was 'SUBNET')"]
 
 
 def test_package_profile_in_use_is_the_package_profile_by_its_real_path():

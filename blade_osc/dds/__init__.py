@@ -9,6 +9,7 @@ a profile of their own), see the README section "Networking".
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 PROFILE = Path(__file__).with_name('fastdds-loopback.xml')
@@ -26,6 +27,9 @@ def use_loopback_profile(environ=os.environ) -> bool:
     own = environ.get('FASTRTPS_DEFAULT_PROFILES_FILE')
     if own and os.path.realpath(own) != os.path.realpath(PROFILE):
         return False  # the user's own profile wins (an empty value is none)
+    # What the user had set that this changes: said once on stderr, so that a
+    # shell on another RMW or discovery set-up knows why it sees nothing.
+    changed = overrides(environ)
     environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(PROFILE)
     environ['FASTDDS_DEFAULT_PROFILES_FILE'] = str(PROFILE)  # the name newer Fast DDS reads
     # LOCALHOST would make rmw_fastrtps add its own UDP transport on 0.0.0.0
@@ -35,7 +39,25 @@ def use_loopback_profile(environ=os.environ) -> bool:
         environ.pop(name, None)
     # The profile is Fast DDS's: another rmw would ignore it and use the network.
     environ['RMW_IMPLEMENTATION'] = 'rmw_fastrtps_cpp'
+    if changed and environ is os.environ and not _told:
+        _told.append(True)
+        print('blade_osc: DDS on loopback (Fast DDS, the package\'s profile; BLADE_OSC_DDS=network '
+              'for the network, README "Networking"): overrode ' + ', '.join(changed),
+              file=sys.stderr)
     return True
+
+
+_told = []  # the note above, once a process
+
+
+def overrides(environ=os.environ) -> list[str]:
+    """The user's settings that use_loopback_profile() changes or removes."""
+    changed = [f'{name} (was {environ[name]!r})' for name in OVERRIDING if name in environ]
+    for name, value in (('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SYSTEM_DEFAULT'),
+                        ('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')):
+        if environ.get(name, value) != value:
+            changed.append(f'{name}={value} (was {environ[name]!r})')
+    return changed
 
 
 def package_profile_in_use(environ=os.environ) -> bool:
