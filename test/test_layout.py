@@ -455,6 +455,46 @@ def test_overrides_names_what_the_user_had_set():
         "ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT (was 'SUBNET')"]
 
 
+DISCOVERY_SCRIPT = """
+import sys, time
+from blade_osc.dds import use_loopback_profile
+use_loopback_profile()
+import rclpy
+index, count = int(sys.argv[1]), int(sys.argv[2])
+rclpy.init()
+node = rclpy.create_node(f'discovery_probe_{index}')
+deadline, seen = time.monotonic() + 20.0, 0
+print('up', flush=True)
+while time.monotonic() < deadline and seen < count:
+    rclpy.spin_once(node, timeout_sec=0.1)
+    seen = sum(name.startswith('discovery_probe_') for name in node.get_node_names())
+print(seen, flush=True)
+time.sleep(float(sys.argv[3]))  # stay up while the others look
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_seven_processes_on_the_profile_all_discover_each_other(assert_loopback_only):
+    """The initial peer 127.0.0.1 has no port: Fast DDS announces to the ports of
+    participant ids 0 .. maxInitialPeersRange - 1. At its default 4, two of six
+    processes started together found nobody, and four of eight; the profile sets 32."""
+    count = 7
+    processes = [subprocess.Popen([sys.executable, '-c', DISCOVERY_SCRIPT, str(i), str(count),
+                                   '8'], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True, cwd=REPO) for i in range(count)]
+    try:
+        for process in processes:
+            assert process.stdout.readline().strip() == 'up', process.stderr.read()[-2000:]
+        assert assert_loopback_only([p.pid for p in processes])
+        seen = [int(process.stdout.readline()) for process in processes]
+        assert seen == [count] * count, seen
+    finally:
+        for process in processes:
+            process.kill()
+            process.wait()
+
+
 def test_package_profile_in_use_is_the_package_profile_by_its_real_path():
     from blade_osc.dds import PROFILE, package_profile_in_use, use_loopback_profile
     assert package_profile_in_use({'FASTRTPS_DEFAULT_PROFILES_FILE': str(PROFILE)})
