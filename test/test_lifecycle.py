@@ -306,48 +306,55 @@ def test_a_hung_writers_old_release_does_not_release_the_sims_latch(tmp_path):
         processes.stop_all()
 
 
-@pytest.mark.parametrize('module, node_class', [('sim_node', 'SimLifecycleNode'),
-                                                ('monitor_node', 'MonitorLifecycleNode')])
-def test_an_activate_that_raises_is_logged_and_leaves_nothing_running(module, node_class,
-                                                                       monkeypatch, capfd):
+ACTIVATE_FAILURE_SCRIPT = """
+import importlib, json, sys
+from blade_osc.dds import use_loopback_profile
+use_loopback_profile()
+import rclpy
+from rclpy.lifecycle import TransitionCallbackReturn
+module, class_name, topic = sys.argv[1:4]
+cls = getattr(importlib.import_module(f'blade_osc.{module}'), class_name)
+activate = cls._activate
+
+
+def failing_activate(self):
+    activate(self)  # everything started, then a failure
+    raise RuntimeError('injected activate failure')
+cls._activate = failing_activate
+rclpy.init(args=[])
+node = cls()
+result = {'configure': node.trigger_configure() == TransitionCallbackReturn.SUCCESS,
+          'publishers_configured': node.count_publishers(topic)}
+result['activate_error'] = node.trigger_activate() == TransitionCallbackReturn.ERROR
+result['state'] = node._state_machine.current_state[1]
+result['active'] = bool(node.active)
+result['publishers_after'] = node.count_publishers(topic)
+result['wakeups'] = repr(getattr(node, 'wakeups', None))
+print(json.dumps(result), flush=True)
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+@pytest.mark.parametrize('module, node_class, topic', [
+    ('sim_node', 'SimLifecycleNode', '/joint_states'),
+    ('monitor_node', 'MonitorLifecycleNode', '/blade_monitor/safe')])
+def test_an_activate_that_raises_is_logged_and_leaves_nothing_running(module, node_class, topic):
     """rclpy turns an exception in a transition callback into ERROR and logs
-    nothing, and its default on_error goes to unconfigured as it is: a sim's
-    wake-up thread started before the exception kept integrating and
-    publishing. Now the traceback is logged and on_error releases everything."""
-    import importlib
-
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.lifecycle import TransitionCallbackReturn
-    node_module = importlib.import_module(f'blade_osc.{module}')
-    cls = getattr(node_module, node_class)
-    activate = cls._activate
-
-    def failing_activate(self):
-        activate(self)  # everything started, then a failure
-        raise RuntimeError('injected activate failure')
-    monkeypatch.setattr(cls, '_activate', failing_activate)
-    context = Context()
-    rclpy.init(context=context, args=[])
-    node = None
-    try:
-        node = cls(context=context)
-        topic = '/joint_states' if module == 'sim_node' else '/blade_monitor/safe'
-        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
-        assert node.count_publishers(topic) == 1
-        assert node.trigger_activate() == TransitionCallbackReturn.ERROR
-        assert node._state_machine.current_state[1] == 'unconfigured'
-        assert not node.active
-        assert node.count_publishers(topic) == 0  # released
-        if module == 'sim_node':
-            assert node.wakeups is None  # the wake-up thread stopped
-        err = capfd.readouterr().err
-        assert 'activate failed' in err and 'injected activate failure' in err, err[-2000:]
-        assert 'everything released, unconfigured' in err, err[-2000:]
-    finally:
-        if node is not None:
-            node.destroy_node()
-        context.try_shutdown()
+    nothing, and its default on_error went to unconfigured as it was: the node
+    still marked active, a sim's wake-up thread integrating and publishing.
+    Now the traceback is logged and on_error releases everything. (In a process
+    of its own: a node made in this one would stay in the graph for the session.)"""
+    import json
+    result = subprocess.run([sys.executable, '-c', ACTIVATE_FAILURE_SCRIPT, module, node_class,
+                             topic], capture_output=True, text=True, timeout=60, cwd=rp.REPO)
+    assert result.returncode == 0, result.stderr[-3000:]
+    observed = json.loads(result.stdout.strip().splitlines()[-1])
+    assert observed == {'configure': True, 'publishers_configured': 1, 'activate_error': True,
+                        'state': 'unconfigured', 'active': False, 'publishers_after': 0,
+                        'wakeups': 'None'}, (observed, result.stderr[-3000:])
+    assert 'activate failed' in result.stderr and 'injected activate failure' in result.stderr
+    assert 'everything released, unconfigured' in result.stderr, result.stderr[-3000:]
 
 
 def test_sim_configure_fails_on_bad_parameters(tmp_path):
