@@ -37,7 +37,14 @@ from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from rclpy.utilities import remove_ros_args  # noqa: E402
 
 from .node_runtime import make_executor  # noqa: E402
-from .record import DEFAULT_TOPICS, BagWriter, qos  # noqa: E402
+try:
+    from .record import DEFAULT_TOPICS, BagWriter, qos  # noqa: E402
+except ImportError as error:
+    # rosbags has no rosdep key, so a ROS install from package.xml alone may lack it.
+    if (error.name or '').split('.')[0] != 'rosbags':
+        raise
+    print(f'record: needs the rosbags library ({error}): pip install rosbags', file=sys.stderr)
+    raise SystemExit(2) from None
 
 DISCOVERY_PERIOD = 0.1  # s (steady): how often to look for the topics not yet subscribed
 HISTORY_DEPTH = 10000  # messages the reader queues while this process is busy (~10 s at 1 kHz)

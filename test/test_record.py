@@ -193,3 +193,15 @@ def test_sigterm_mid_run_and_types_match_ros(tmp_path):
               for _, raw in raw_messages(tmp_path / 'bag')['/joint_states']]
     steps = [round(rp.stamp_s(j.header.stamp) * PUBLISH_RATE) for j in joints]
     assert 50 < len(steps) < 20 * PUBLISH_RATE and steps == list(range(len(steps)))
+
+
+def test_record_without_rosbags_says_how_to_get_it():
+    """rosbags has no rosdep key: on a ROS install it may be missing, and record
+    used to end in an ImportError traceback."""
+    script = ("import sys; sys.modules['rosbags'] = None; sys.argv = ['record', '-o', 'x']; "
+              "import blade_osc.record_node")
+    result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                            timeout=60, cwd=rp.REPO)
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert 'pip install rosbags' in result.stderr and 'Traceback' not in result.stderr, \
+        result.stderr[-2000:]
