@@ -209,7 +209,8 @@ class Managed:
         'unconfigured' state that follows holds nothing."""
         from rclpy.lifecycle import TransitionCallbackReturn
         try:
-            self._deactivate()  # whatever a failed activate had started, too
+            if getattr(self, '_ready', False):  # configured: stop what a failed activate started
+                self._deactivate()
         except Exception:
             self._log_failure('deactivate after the error')
         finally:
