@@ -90,6 +90,9 @@ DIAGNOSTICS_PERIOD = 1.0  # s, steady
 # then published again, every REASSERT_PERIOD while that lasts.
 REASSERT_AFTER = 0.5  # s, steady
 REASSERT_PERIOD = 1.0  # s, steady
+# Data flowing this long with nobody subscribed to ~/interlock: the rig's sim
+# does not listen to this monitor's latch (a renamed or remapped node).
+UNHEARD_AFTER = 5.0  # s, steady
 
 
 def package_defaults() -> dict:
@@ -126,6 +129,7 @@ class MonitorSteps(Entities):
         # release a latch its predecessor left in the sim; ~/reset does.
         self._interlocked = False
         self._unobeyed_since = None  # steady time the sim began reporting no latch while latched
+        self._unheard_warned = False
         self._reasserted_at = -math.inf
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -363,6 +367,25 @@ class MonitorSteps(Entities):
         if self.core.interlock.latched:
             self._brake()
         self._reassert_unobeyed_latch()
+        self._warn_if_unheard()
+
+    def _warn_if_unheard(self) -> None:
+        """The interlock pairs by name (the sim's interlock_topic is this node's
+        ~/interlock): a renamed or remapped node unpairs it, and the sim, never
+        having seen a monitor, reports nothing wrong. Say so once, here, where
+        the rig's data shows a rig is running, until a subscriber appears."""
+        core = self.core
+        if (not self.active or core.config.interlock != 'brake' or core.first_received is None
+                or time.monotonic() - core.first_received < UNHEARD_AFTER):
+            return
+        heard = self.interlock_pub.get_subscription_count() > 0
+        if not heard and not self._unheard_warned:
+            self.get_logger().warning(
+                f'nobody subscribes to {self.interlock_pub.topic_name} although the rig '
+                'publishes: its sim does not obey this latch (renamed or remapped? the sim '
+                "listens on its interlock_topic); only the brake commands on "
+                f'{self.brake_pub.topic_name} reach it')
+        self._unheard_warned = not heard
 
     def _reassert_unobeyed_latch(self) -> None:
         """This monitor holds its latch and the sim reports none: the sim takes

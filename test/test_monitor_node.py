@@ -387,6 +387,9 @@ def test_transient_iv_trips_brakes_resets_and_goes_stale(probe, tmp_path):
                        and probe.safe[-1][1] is False, 'latched and not safe', TIMEOUT, (monitor,))
         assert 'data STALE' in probe.last(FORECAST)[2]['latch_reason']
         assert monitor.stop() == 0, monitor.log()  # a clean exit on SIGINT
+        # Paired with a sim the whole run: no "nobody subscribes" warning
+        # (test_a_monitor_nobody_listens_to_says_so is the other side).
+        assert 'nobody subscribes' not in monitor.log_path.read_text(errors='replace')
     finally:
         for process in both:
             process.stop()
@@ -744,6 +747,44 @@ def test_a_latch_released_by_another_writer_is_published_again(probe, tmp_path):
         assert len(commanded) == count, commanded
     finally:
         probe.node.destroy_subscription(listener)
+        monitor.stop()
+
+
+def test_a_monitor_nobody_listens_to_says_so(probe, tmp_path):
+    """The interlock pairs by name: a renamed or remapped node unpairs it, and a
+    sim that never saw a monitor reports nothing wrong. A monitor fed by a rig
+    (here a stand-in's joint_states and reaction_wrench at 20 Hz) with nobody
+    on its ~/interlock for UNHEARD_AFTER (5 s) logs a warning, once."""
+    from geometry_msgs.msg import WrenchStamped
+    monitor = start_monitor(tmp_path)
+    processes = (monitor,)
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    joints_pub = probe.node.create_publisher(JointState, '/joint_states', reliable)
+    wrench_pub = probe.node.create_publisher(WrenchStamped, '/reaction_wrench', reliable)
+    try:
+        # (the probe reads joint_states itself)
+        probe.wait_for(lambda: joints_pub.get_subscription_count() >= 2
+                       and wrench_pub.get_subscription_count() >= 1,
+                       "the monitor's readers", STARTUP_TIMEOUT, processes)
+        start = time.monotonic()
+        k = 0
+        while time.monotonic() - start < 7.0:
+            stamp_ns = k * 50_000_000  # 20 Hz of sim time, in step with the wall
+            joints = JointState(name=['rotor_joint', 'bead_joint', 'lift_joint'],
+                                position=[0.0, 0.1, 0.0], velocity=[3.0, 0.0, 0.0],
+                                effort=[0.0, 0.0, 0.0])
+            joints.header.stamp.sec, joints.header.stamp.nanosec = divmod(stamp_ns, 10 ** 9)
+            wrench = WrenchStamped()
+            wrench.header.stamp = joints.header.stamp
+            joints_pub.publish(joints)
+            wrench_pub.publish(wrench)
+            k += 1
+            probe.executor.spin_once(timeout_sec=0.05)
+        log = monitor.log_path.read_text(errors='replace')
+        assert log.count('nobody subscribes to /blade_monitor/interlock') == 1, monitor.log()
+    finally:
+        probe.node.destroy_publisher(joints_pub)
+        probe.node.destroy_publisher(wrench_pub)
         monitor.stop()
 
 
