@@ -90,8 +90,8 @@ DIAGNOSTICS_PERIOD = 1.0  # s, steady
 # then published again, every REASSERT_PERIOD while that lasts.
 REASSERT_AFTER = 0.5  # s, steady
 REASSERT_PERIOD = 1.0  # s, steady
-# Data flowing this long with nobody subscribed to ~/interlock: the rig's sim
-# does not listen to this monitor's latch (a renamed or remapped node).
+# Fresh data for this long with nobody subscribed to ~/interlock all along: the
+# rig's sim does not listen to this monitor's latch (a renamed or remapped node).
 UNHEARD_AFTER = 5.0  # s, steady
 
 
@@ -129,6 +129,7 @@ class MonitorSteps(Entities):
         # release a latch its predecessor left in the sim; ~/reset does.
         self._interlocked = False
         self._unobeyed_since = None  # steady time the sim began reporting no latch while latched
+        self._unheard_since = None  # steady time data flowed with nobody on ~/interlock
         self._unheard_warned = False
         self._reasserted_at = -math.inf
 
@@ -288,7 +289,8 @@ class MonitorSteps(Entities):
     # While inactive the reports are kept but latch nothing, as nothing is assessed.
     def _on_rig_interlock(self, msg: Bool) -> None:
         latched = self.core.on_rig_interlock(bool(msg.data), take_over=self.active,
-                                             now=time.monotonic())
+                                             now=time.monotonic(),
+                                             other_writers=self._other_interlock_writers())
         if latched:
             self._latched()
         self._evaluate(publish=latched)  # ~/safe may have waited for this report
@@ -307,8 +309,18 @@ class MonitorSteps(Entities):
         subscription = self._rig_interlock_sub
         if subscription is not None and not subscription.get_publisher_count():
             self.core.rig_interlocked = None
-        if self.core.take_over_rig_latch(time.monotonic()):
+        if self.core.take_over_rig_latch(time.monotonic(), self._other_interlock_writers()):
             self._latched()
+
+    def _other_interlock_writers(self) -> bool:
+        """Another writer (a second monitor) on this monitor's ~/interlock topic."""
+        return self.count_publishers(self.interlock_pub.topic_name) > 1
+
+    def _rig_data_fresh(self) -> bool:
+        """The rig's data arrived within stale_timeout (a rig is running now)."""
+        now, core = time.monotonic(), self.core
+        return any(at is not None and now - at <= core.config.stale_timeout
+                   for at in core.received.values())
 
     def _on_end_stop_hits(self, msg: UInt32) -> None:
         if self.core.on_end_stop_hits(int(msg.data), trip=self.active):
@@ -374,18 +386,21 @@ class MonitorSteps(Entities):
         ~/interlock): a renamed or remapped node unpairs it, and the sim, never
         having seen a monitor, reports nothing wrong. Say so once, here, where
         the rig's data shows a rig is running, until a subscriber appears."""
-        core = self.core
-        if (not self.active or core.config.interlock != 'brake' or core.first_received is None
-                or time.monotonic() - core.first_received < UNHEARD_AFTER):
+        now = time.monotonic()
+        if (not self.active or self.core.config.interlock != 'brake'
+                or not self._rig_data_fresh()
+                or self.interlock_pub.get_subscription_count() > 0):
+            self._unheard_since, self._unheard_warned = None, False
             return
-        heard = self.interlock_pub.get_subscription_count() > 0
-        if not heard and not self._unheard_warned:
+        if self._unheard_since is None:
+            self._unheard_since = now
+        if now - self._unheard_since >= UNHEARD_AFTER and not self._unheard_warned:
+            self._unheard_warned = True
             self.get_logger().warning(
                 f'nobody subscribes to {self.interlock_pub.topic_name} although the rig '
                 'publishes: its sim does not obey this latch (renamed or remapped? the sim '
                 "listens on its interlock_topic); only the brake commands on "
                 f'{self.brake_pub.topic_name} reach it')
-        self._unheard_warned = not heard
 
     def _reassert_unobeyed_latch(self) -> None:
         """This monitor holds its latch and the sim reports none: the sim takes
@@ -394,8 +409,9 @@ class MonitorSteps(Entities):
         latch again (the sim latches on it; a repeat changes nothing there),
         so that a release needs every monitor's ~/reset, not just one."""
         now = time.monotonic()
+        # (With the data stale the sim may be dead, its last report kept.)
         if not (self.active and self.core.interlock.latched
-                and self.core.rig_interlocked is False):
+                and self.core.rig_interlocked is False and self._rig_data_fresh()):
             self._unobeyed_since = None
             return
         if self._unobeyed_since is None:

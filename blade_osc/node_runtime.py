@@ -200,7 +200,6 @@ class Managed:
     def _log_failure(self, transition: str) -> None:
         # rclpy turns an exception in a transition callback into ERROR and
         # logs nothing of it (LifecycleNode.__execute_callback): say what it was.
-        import traceback
         self.get_logger().error(f'{transition} failed:\n{traceback.format_exc()}')
 
     def on_error(self, state):

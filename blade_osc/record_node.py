@@ -43,7 +43,8 @@ except ImportError as error:
     # rosbags has no rosdep key, so a ROS install from package.xml alone may lack it.
     if (error.name or '').split('.')[0] != 'rosbags':
         raise
-    print(f'record: needs the rosbags library ({error}): pip install rosbags', file=sys.stderr)
+    print(f'record: needs the rosbags library ({error}): pip install --upgrade rosbags',
+          file=sys.stderr)
     raise SystemExit(2) from None
 
 DISCOVERY_PERIOD = 0.1  # s (steady): how often to look for the topics not yet subscribed

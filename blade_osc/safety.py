@@ -477,16 +477,16 @@ class SafetyMonitor:
         return True
 
     def on_rig_interlock(self, engaged: bool, take_over: bool = True,
-                         now: float | None = None) -> bool:
+                         now: float | None = None, other_writers: bool = False) -> bool:
         """The rig's own report of its interlock (the sim's ~/interlocked) at
         steady time `now`, kept, and with take_over the latch taken over if it
         is not this monitor's (take_over_rig_latch). True if it was."""
         if engaged and not self.rig_interlocked:
             self.rig_interlocked_since = now
         self.rig_interlocked = bool(engaged)
-        return take_over and self.take_over_rig_latch(now)
+        return take_over and self.take_over_rig_latch(now, other_writers)
 
-    def take_over_rig_latch(self, now: float | None = None) -> bool:
+    def take_over_rig_latch(self, now: float | None = None, other_writers: bool = False) -> bool:
         """Take over a latch the rig reports that this monitor does not hold,
         so that this monitor reports it latched, its forecast assumes the
         brake, and its ~/reset releases it, as a restarted panel shows a
@@ -499,12 +499,19 @@ class SafetyMonitor:
         monitor while it hung or was inactive). Call it again as time passes
         (the node does at each tick). In interlock mode 'none' nothing is
         taken over (until the mode is 'brake': the node asks again then, and
-        on activation). True if the latch was taken over."""
+        on activation). With other_writers (another monitor writes the rig's
+        interlock topic), a report after this monitor has decided is that
+        one's latch, not the rig's own: it is left to that monitor's reset
+        (taken over, two monitors each re-publishing the latch the other just
+        released could never be released one after the other). True if the
+        latch was taken over."""
         if (not self.rig_interlocked or self.interlock.latched
                 or self.config.interlock != 'brake'):
             return False
         if not self.interlock_decided:
             return self._trip("the rig was already interlocked (a previous monitor's latch)")
+        if other_writers:
+            return False
         since = max(t for t in (self.rig_interlocked_since, self.released_at, -math.inf)
                     if t is not None)
         if now is None or now - since < ECHO_WINDOW:
@@ -605,8 +612,8 @@ class SafetyMonitor:
 
     def reset_interlock(self, now: float) -> tuple[bool, str]:
         """Release the interlock; it re-latches at once if its condition holds,
-        or if it is latched and no data has arrived yet (a latch taken over
-        from the rig before any sample: nothing shows the rig is safe).
+        or if it (or the rig) is latched and no joint_states sample has arrived
+        yet (a latch taken over before any state: nothing shows the rig is safe).
         Returns (released, message). In interlock mode 'none' the monitor does
         not command the interlock, so it refuses and changes nothing: its
         reset used to publish a release that freed a latch it never checked."""
@@ -621,9 +628,8 @@ class SafetyMonitor:
         was_latched = self.interlock.latched
         self.interlock.release()
         reason = self.latch_condition(now)
-        if reason is None and was_latched and self.first_received is None:
-            reason = ('no joint_states or reaction_wrench received yet: the state of the rig '
-                      'is unknown')
+        if reason is None and (was_latched or self.rig_interlocked) and self.state is None:
+            reason = 'no joint_states received yet: the state of the rig is unknown'
         if reason:
             self._trip(reason)
             return False, f're-latched at once: {reason}'

@@ -409,6 +409,8 @@ def test_loopback_profile_allows_only_127_0_0_1():
     ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/home/me/my_profile.xml', 'ROS_LOCALHOST_ONLY': '1'},
      False),
     ({'BLADE_OSC_DDS': 'network', 'ROS_LOCALHOST_ONLY': '1'}, False),
+    # The newer Fast DDS name for one's own profile counts too (it was overwritten).
+    ({'FASTDDS_DEFAULT_PROFILES_FILE': '/home/me/my_profile.xml'}, False),
 ])
 def test_use_loopback_profile_overrides_what_would_leave_loopback(user, applied):
     """Every executable calls it before rclpy starts: whatever the user's shell

@@ -713,6 +713,45 @@ def test_a_dead_sims_latch_report_is_not_taken_over(probe, tmp_path):
         monitor.stop()
 
 
+class StandInRig:
+    """joint_states and reaction_wrench at 20 Hz from the probe, in place of a
+    sim (the bead at x = 0.1 m, at rest, omega 3 rad/s: nothing to trip on)."""
+
+    def __init__(self, probe, processes):
+        from geometry_msgs.msg import WrenchStamped
+        self.probe, self.count, self.wrench_type = probe, 0, WrenchStamped
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.joints_pub = probe.node.create_publisher(JointState, '/joint_states', reliable)
+        self.wrench_pub = probe.node.create_publisher(WrenchStamped, '/reaction_wrench', reliable)
+        # (the probe reads joint_states itself)
+        probe.wait_for(lambda: self.joints_pub.get_subscription_count() >= 2
+                       and self.wrench_pub.get_subscription_count() >= 1,
+                       "the monitor's readers", STARTUP_TIMEOUT, processes)
+
+    def feed(self, seconds: float, until=lambda: False) -> bool:
+        """Publish for `seconds` or until `until()`; True if it came."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            joints = JointState(name=['rotor_joint', 'bead_joint', 'lift_joint'],
+                                position=[0.0, 0.1, 0.0], velocity=[3.0, 0.0, 0.0],
+                                effort=[0.0, 0.0, 0.0])
+            stamp_ns = self.count * 50_000_000  # 20 Hz of sim time
+            joints.header.stamp.sec, joints.header.stamp.nanosec = divmod(stamp_ns, 10 ** 9)
+            wrench = self.wrench_type()
+            wrench.header.stamp = joints.header.stamp
+            self.joints_pub.publish(joints)
+            self.wrench_pub.publish(wrench)
+            self.count += 1
+            self.probe.executor.spin_once(timeout_sec=0.05)
+            if until():
+                return True
+        return False
+
+    def close(self):
+        self.probe.node.destroy_publisher(self.joints_pub)
+        self.probe.node.destroy_publisher(self.wrench_pub)
+
+
 def test_a_latch_released_by_another_writer_is_published_again(probe, tmp_path):
     """The sim takes a release from any live writer on its interlock topic. While
     this monitor holds its latch and the sim reports none (here a stand-in sim's
@@ -724,28 +763,25 @@ def test_a_latch_released_by_another_writer_is_published_again(probe, tmp_path):
     commanded = []
     listener = probe.node.create_subscription(
         Bool, '/blade_monitor/interlock', lambda msg: commanded.append(msg.data), SAFE_QOS)
+    rig = StandInRig(probe, processes)  # fresh data: a rig is running
     try:
         stand_in = probe.node.create_publisher(Bool, '/blade_sim/interlocked', SAFE_QOS)
         stand_in.publish(Bool(data=True))  # taken over at once: a previous monitor's latch
-        probe.wait_for(lambda: commanded == [True], "the monitor's latch", STARTUP_TIMEOUT,
-                       processes)
+        assert rig.feed(STARTUP_TIMEOUT, lambda: commanded == [True]), "the monitor's latch"
         released = time.monotonic()
         stand_in.publish(Bool(data=False))
-        probe.wait_for(lambda: len(commanded) >= 2, 'the latch published again', TIMEOUT,
-                       processes)
+        assert rig.feed(TIMEOUT, lambda: len(commanded) >= 2), 'the latch published again'
         assert commanded[:2] == [True, True], commanded
         assert time.monotonic() - released >= 0.5  # REASSERT_AFTER: not before
         assert 'publishing the latch again' in monitor.log_path.read_text(errors='replace')
         # Obeyed again (the sim reports its latch): no more repeats.
         stand_in.publish(Bool(data=True))
-        time.sleep(0.3)
-        probe.executor.spin_once(timeout_sec=0.05)
+        rig.feed(0.3)
         count = len(commanded)
-        deadline = time.monotonic() + 2.0  # two REASSERT_PERIODs
-        while time.monotonic() < deadline:
-            probe.executor.spin_once(timeout_sec=0.05)
+        rig.feed(2.0)  # two REASSERT_PERIODs
         assert len(commanded) == count, commanded
     finally:
+        rig.close()
         probe.node.destroy_subscription(listener)
         monitor.stop()
 
@@ -753,38 +789,17 @@ def test_a_latch_released_by_another_writer_is_published_again(probe, tmp_path):
 def test_a_monitor_nobody_listens_to_says_so(probe, tmp_path):
     """The interlock pairs by name: a renamed or remapped node unpairs it, and a
     sim that never saw a monitor reports nothing wrong. A monitor fed by a rig
-    (here a stand-in's joint_states and reaction_wrench at 20 Hz) with nobody
-    on its ~/interlock for UNHEARD_AFTER (5 s) logs a warning, once."""
-    from geometry_msgs.msg import WrenchStamped
+    (here StandInRig) with nobody on its ~/interlock for UNHEARD_AFTER (5 s)
+    logs a warning, once."""
     monitor = start_monitor(tmp_path)
     processes = (monitor,)
-    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    joints_pub = probe.node.create_publisher(JointState, '/joint_states', reliable)
-    wrench_pub = probe.node.create_publisher(WrenchStamped, '/reaction_wrench', reliable)
+    rig = StandInRig(probe, processes)
     try:
-        # (the probe reads joint_states itself)
-        probe.wait_for(lambda: joints_pub.get_subscription_count() >= 2
-                       and wrench_pub.get_subscription_count() >= 1,
-                       "the monitor's readers", STARTUP_TIMEOUT, processes)
-        start = time.monotonic()
-        k = 0
-        while time.monotonic() - start < 7.0:
-            stamp_ns = k * 50_000_000  # 20 Hz of sim time, in step with the wall
-            joints = JointState(name=['rotor_joint', 'bead_joint', 'lift_joint'],
-                                position=[0.0, 0.1, 0.0], velocity=[3.0, 0.0, 0.0],
-                                effort=[0.0, 0.0, 0.0])
-            joints.header.stamp.sec, joints.header.stamp.nanosec = divmod(stamp_ns, 10 ** 9)
-            wrench = WrenchStamped()
-            wrench.header.stamp = joints.header.stamp
-            joints_pub.publish(joints)
-            wrench_pub.publish(wrench)
-            k += 1
-            probe.executor.spin_once(timeout_sec=0.05)
+        rig.feed(7.0)
         log = monitor.log_path.read_text(errors='replace')
         assert log.count('nobody subscribes to /blade_monitor/interlock') == 1, monitor.log()
     finally:
-        probe.node.destroy_publisher(joints_pub)
-        probe.node.destroy_publisher(wrench_pub)
+        rig.close()
         monitor.stop()
 
 

@@ -203,5 +203,5 @@ def test_record_without_rosbags_says_how_to_get_it():
     result = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
                             timeout=60, cwd=rp.REPO)
     assert result.returncode == 2, result.stderr[-2000:]
-    assert 'pip install rosbags' in result.stderr and 'Traceback' not in result.stderr, \
+    assert 'pip install --upgrade rosbags' in result.stderr and 'Traceback' not in result.stderr, \
         result.stderr[-2000:]

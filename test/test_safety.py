@@ -428,13 +428,35 @@ def test_a_latch_taken_over_before_any_data_is_not_released_by_a_reset():
     monitor = SafetyMonitor(MonitorConfig())
     assert monitor.on_rig_interlock(True, now=5.0) and monitor.interlock.latched
     released, message = monitor.reset_interlock(6.0)
-    assert not released and 'no joint_states or reaction_wrench received yet' in message
+    assert not released and 'no joint_states received yet' in message
     assert monitor.interlock.latched
+    # A reaction_wrench alone shows no state either.
+    monitor.on_reaction(6.5, 1.0)
+    assert not monitor.reset_interlock(6.5)[0] and monitor.interlock.latched
+    # Nor when the rig reports a latch this monitor has not taken over yet.
+    fresh = SafetyMonitor(MonitorConfig())
+    fresh.interlock_decided = True
+    assert not fresh.on_rig_interlock(True, now=1.0)  # within the echo window: not yet
+    assert not fresh.reset_interlock(1.1)[0] and fresh.interlock.latched
     # Not latched and no data: nothing to release, nothing latched.
     assert SafetyMonitor(MonitorConfig()).reset_interlock(6.0) == (True,
                                                                    'interlock was not latched')
     fed(monitor, 7.0, x=0.2, t=7.0)
     assert monitor.reset_interlock(7.0) == (True, 'interlock released')
+
+
+def test_a_decided_monitor_leaves_another_monitors_latch_to_it():
+    """Two monitors write the rig's interlock topic. After A's reset the rig is
+    latched again by B (which re-publishes its latch): A must not take that over
+    as the rig's own, or each would re-latch what the other released and the
+    rig could never be released by resetting one after the other."""
+    a = fed(SafetyMonitor(MonitorConfig()), 0.0)
+    assert fed(a, 5.0, x=0.2, t=5.0).reset_interlock(5.0) == (True, 'interlock was not latched')
+    a.on_rig_interlock(True, now=5.6, other_writers=True)
+    assert not a.take_over_rig_latch(5.6 + 2 * ECHO_WINDOW, other_writers=True)
+    assert not a.interlock.latched
+    # Alone on the topic, the same report is the rig's own latch, taken over.
+    assert a.take_over_rig_latch(5.6 + 2 * ECHO_WINDOW) and 'does not hold' in a.interlock.reason
 
 
 def test_interlock_cannot_be_turned_off_while_latched():

@@ -24,9 +24,10 @@ def use_loopback_profile(environ=os.environ) -> bool:
     """Point Fast DDS at the loopback-only profile; True if it did."""
     if environ.get('BLADE_OSC_DDS', 'loopback') == 'network':
         return False
-    own = environ.get('FASTRTPS_DEFAULT_PROFILES_FILE')
-    if own and os.path.realpath(own) != os.path.realpath(PROFILE):
-        return False  # the user's own profile wins (an empty value is none)
+    for name in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+        own = environ.get(name)  # (FASTDDS_ is the name newer Fast DDS reads)
+        if own and os.path.realpath(own) != os.path.realpath(PROFILE):
+            return False  # the user's own profile wins (an empty value is none)
     # What the user had set that this changes: said once on stderr, so that a
     # shell on another RMW or discovery set-up knows why it sees nothing.
     changed = overrides(environ)
