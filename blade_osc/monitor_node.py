@@ -318,9 +318,8 @@ class MonitorSteps(Entities):
 
     def _rig_data_fresh(self) -> bool:
         """The rig's data arrived within stale_timeout (a rig is running now)."""
-        now, core = time.monotonic(), self.core
-        return any(at is not None and now - at <= core.config.stale_timeout
-                   for at in core.received.values())
+        ages = self.core.ages(time.monotonic()).values()
+        return any(age is not None and age <= self.core.config.stale_timeout for age in ages)
 
     def _on_end_stop_hits(self, msg: UInt32) -> None:
         if self.core.on_end_stop_hits(int(msg.data), trip=self.active):

@@ -122,8 +122,24 @@ def test_a_bad_resend_period_refuses_to_start(value, words):
     assert words in result.stderr and 'Traceback' not in result.stderr, result.stderr
 
 
+@pytest.fixture
+def in_process():
+    """An rclpy context of its own for nodes made in this process, and the list
+    they go in: destroyed, and the context shut down, after the test."""
+    import rclpy
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(context=context, args=[])
+    nodes = []
+    yield context, nodes
+    for node in nodes:
+        node.destroy_node()
+    context.try_shutdown()
+
+
 @needs_rclpy
-def test_commands_wait_for_every_subscriber_to_match_but_not_forever(monkeypatch, capfd):
+def test_commands_wait_for_every_subscriber_to_match_but_not_forever(monkeypatch, capfd,
+                                                                       in_process):
     """The graph can show the sim's reader while the player's writer has
     matched only another one (a recorder's): the commands are held, as the
     first would be lost to the sim, and the profile keeps its t = 0. Played
@@ -131,88 +147,72 @@ def test_commands_wait_for_every_subscriber_to_match_but_not_forever(monkeypatch
     with the volatile writer), which is given up on after MATCH_GRACE, with a
     warning; the point in force goes out then."""
     import rclpy
-    from rclpy.context import Context
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64
 
     from blade_osc import player_node
     monkeypatch.setattr(player_node, 'MATCH_GRACE', 0.3)
-    context = Context()
-    rclpy.init(context=context, args=[])
-    nodes = []
-    try:
-        listener = rclpy.create_node('player_test_listener', context=context)
-        nodes.append(listener)
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        listener.create_subscription(Float64, '/brake_torque', lambda msg: None, reliable)
-        player = player_node.PlayerNode(scenario_profile('transient_i'), context=context)
-        nodes.append(player)
+    context, nodes = in_process
+    listener = rclpy.create_node('player_test_listener', context=context)
+    nodes.append(listener)
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    listener.create_subscription(Float64, '/brake_torque', lambda msg: None, reliable)
+    player = player_node.PlayerNode(scenario_profile('transient_i'), context=context)
+    nodes.append(player)
 
-        def tick(t_ns: int) -> None:
-            msg = Clock()
-            msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 10 ** 9)
-            player._on_clock(msg)
-        rp.wait_until(lambda: player.publisher.get_subscription_count() == 1
-                      and player.count_subscribers('/brake_torque') == 1, 'the match')
-        tick(0)
-        assert player.start == 0 and player.sent == 0  # all matched: plays at once
+    def tick(t_ns: int) -> None:
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 10 ** 9)
+        player._on_clock(msg)
+    rp.wait_until(lambda: player.publisher.get_subscription_count() == 1
+                  and player.count_subscribers('/brake_torque') == 1, 'the match')
+    tick(0)
+    assert player.start == 0 and player.sent == 0  # all matched: plays at once
 
-        player.start, player.sent = None, -1
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        listener.create_subscription(Float64, '/brake_torque', lambda msg: None, latched)
-        rp.wait_until(lambda: player.count_subscribers('/brake_torque') == 2, 'the graph')
-        tick(10 ** 7)
-        assert player.start == 10 ** 7 and player.sent == -1  # 1 of 2 matched: held
-        time.sleep(0.4)
-        tick(2 * 10 ** 7)
-        assert player.start == 10 ** 7 and player.sent == 0
-        assert 'not matched after 0.3 s' in capfd.readouterr().err
-    finally:
-        for node in nodes:
-            node.destroy_node()
-        context.try_shutdown()
+    player.start, player.sent = None, -1
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    listener.create_subscription(Float64, '/brake_torque', lambda msg: None, latched)
+    rp.wait_until(lambda: player.count_subscribers('/brake_torque') == 2, 'the graph')
+    tick(10 ** 7)
+    assert player.start == 10 ** 7 and player.sent == -1  # 1 of 2 matched: held
+    time.sleep(0.4)
+    tick(2 * 10 ** 7)
+    assert player.start == 10 ** 7 and player.sent == 0
+    assert 'not matched after 0.3 s' in capfd.readouterr().err
 
 
 @needs_rclpy
-def test_a_best_effort_clock_drives_the_player():
+def test_a_best_effort_clock_drives_the_player(in_process):
     """/clock as rosbag2's play --clock and most simulators publish it (rclcpp's
     ClockQoS: best effort). The player's reader used to be reliable, which DDS
     does not match with a best-effort writer: the player waited for /clock for good."""
     import rclpy
-    from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
     from blade_osc import player_node
-    context = Context()
-    rclpy.init(context=context, args=[])
-    nodes = []
-    try:
-        clock_node = rclpy.create_node('player_test_clock', context=context)
-        nodes.append(clock_node)
-        clock_pub = clock_node.create_publisher(
-            Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
-        player = player_node.PlayerNode(scenario_profile('transient_i'), context=context)
-        nodes.append(player)
-        rp.wait_until(lambda: clock_pub.get_subscription_count() == 1,
-                      "the player's /clock reader matched by a best-effort writer")
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(player)
-        msg = Clock()
-        msg.clock.sec, msg.clock.nanosec = 2, 500_000_000
-        deadline = time.monotonic() + 10.0
-        while player.start is None and time.monotonic() < deadline:
-            clock_pub.publish(msg)  # best effort: sent again until one arrives
-            executor.spin_once(timeout_sec=0.05)
-        assert player.start == 2_500_000_000, player.start  # t = 0 at that sample
-        executor.shutdown()
-    finally:
-        for node in nodes:
-            node.destroy_node()
-        context.try_shutdown()
+    context, nodes = in_process
+    clock_node = rclpy.create_node('player_test_clock', context=context)
+    nodes.append(clock_node)
+    clock_pub = clock_node.create_publisher(
+        Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    player = player_node.PlayerNode(scenario_profile('transient_i'), context=context)
+    nodes.append(player)
+    rp.wait_until(lambda: clock_pub.get_subscription_count() == 1,
+                  "the player's /clock reader matched by a best-effort writer")
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(player)
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = 2, 500_000_000
+    deadline = time.monotonic() + 10.0
+    while player.start is None and time.monotonic() < deadline:
+        clock_pub.publish(msg)  # best effort: sent again until one arrives
+        executor.spin_once(timeout_sec=0.05)
+    assert player.start == 2_500_000_000, player.start  # t = 0 at that sample
+    executor.shutdown()
 
 
 # --------------------------------------------------------------------------
