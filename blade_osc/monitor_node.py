@@ -511,6 +511,7 @@ class MonitorLifecycleNode(Managed, MonitorSteps, LifecycleNode):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
+        self._declare_all()  # listed and settable while unconfigured (as SimLifecycleNode)
 
 
 def main(args=None):

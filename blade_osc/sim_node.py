@@ -935,6 +935,10 @@ class SimLifecycleNode(Managed, SimRig, LifecycleNode):
 
     def __init__(self, **kwargs):
         super().__init__('blade_sim', **kwargs)
+        # Declared now, as ROS 2's managed nodes do: listed and settable while
+        # unconfigured, and configure reads what was set (ConfigError here
+        # for a parameter file it cannot start with).
+        self._declare_all()
 
 
 def main(args=None):

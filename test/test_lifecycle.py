@@ -73,6 +73,15 @@ class Lifecycle:
         return self.call(self.get, self.GetState.Request(), idempotent=True).current_state.label
 
 
+def set_parameter(probe, node: str, name: str, value):
+    """~/set_parameters of `node` for one parameter: its SetParametersResult."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    client = probe.node.create_client(SetParameters, f'/{node}/set_parameters')
+    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    return rp.call_service(client, request, idempotent=True).results[0]
+
+
 def count_stable(probe, topic: str, quiet: float = 0.5, timeout: float = 15.0) -> int:
     """The number of messages on `topic` once none is in flight any more: the
     count once it has not changed for `quiet` s (a fixed sleep instead would
@@ -106,6 +115,10 @@ def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
         life.wait_for_services(sim)
         assert life.state() == 'unconfigured'
         assert probe.node.count_publishers('/joint_states') == 0
+        # Declared while unconfigured, as ROS 2's managed nodes do: a value
+        # set now is what configure starts from (before, "not declared").
+        result = set_parameter(probe, 'blade_sim', 'x0', 0.25)
+        assert result.successful, result.reason
         # An id with no transition from here: rclpy 7.1.6 raised inside the
         # service and the process ended (ros2/rclpy#1209); now refused.
         assert not life.transition(Transition.TRANSITION_ACTIVATE)
@@ -136,6 +149,8 @@ def test_sim_lifecycle_transitions(tmp_path, assert_loopback_only):
         # Sim time advanced from 0, and no faster than the wall clock (real_time_factor
         # 1; a starved process may fall behind, so no lower bound but the count).
         assert stamps[0] == 0.0 and stamps == sorted(stamps)
+        first = probe.messages('/joint_states')[0]
+        assert first.position[first.name.index('bead_joint')] == 0.25, 'x0 set while unconfigured'
         assert 0.59 <= stamps[-1] <= active_for + 0.2
         time.sleep(1.0)
         assert len(probe.messages('/joint_states')) == first_run, 'published while inactive'
@@ -388,17 +403,9 @@ def test_sim_configure_fails_on_bad_parameters(tmp_path):
             assert 'Traceback' not in process.output()
         # A live parameter can be mended and configure tried again; a read-only
         # one is fixed at start (rclpy), so that node must be restarted.
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-
-        def set_parameter(node, name, value):
-            client = probe.node.create_client(SetParameters, f'/{node}/set_parameters')
-            request = SetParameters.Request(
-                parameters=[Parameter(name, value=value).to_parameter_msg()])
-            return rp.call_service(client, request, idempotent=True).results[0]
-        assert set_parameter('blade_sim_x0', 'x0', 0.5).successful
+        assert set_parameter(probe, 'blade_sim_x0', 'x0', 0.5).successful
         assert Lifecycle(probe, 'blade_sim_x0').transition(Transition.TRANSITION_CONFIGURE)
-        refused = set_parameter('blade_sim_rate', 'publish_rate', 100)
+        refused = set_parameter(probe, 'blade_sim_rate', 'publish_rate', 100)
         assert not refused.successful and 'read-only' in refused.reason, refused.reason
     finally:
         if probe is not None:
@@ -430,6 +437,9 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
         probe.watch(Bool, '/blade_sim/interlocked')
         life = Lifecycle(probe, 'blade_monitor')
         life.wait_for_services(monitor)
+        # Declared while unconfigured: configure takes the value set now.
+        result = set_parameter(probe, 'blade_monitor', 'ry_limit', 12.5)
+        assert result.successful, result.reason
         assert life.transition(Transition.TRANSITION_CONFIGURE)
         assert life.state() == 'inactive'
         rp.wait_until(lambda: probe.node.count_publishers('/blade_monitor/safe') >= 1,
@@ -444,6 +454,9 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
 
         assert life.transition(Transition.TRANSITION_ACTIVATE)
         assert life.state() == 'active'
+        rp.wait_until(lambda: 'ry_limit 12.5 N' in monitor.output(),
+                      'the monitor active with the ry_limit set while unconfigured',
+                      alive=processes.assert_alive)
         # Fed by a running sim: safe once the data is fresh.
         rp.wait_until(lambda: any(m.data for m in probe.messages('/blade_monitor/safe')),
                       '~/safe true', alive=processes.assert_alive)
@@ -504,3 +517,32 @@ def test_monitor_lifecycle_publishes_only_when_active(tmp_path, assert_loopback_
         if probe is not None:
             probe.close()
         processes.stop_all()
+
+
+def test_lifecycle_nodes_refuse_a_bad_parameter_file_at_start(tmp_path):
+    """The parameters are declared in the constructor, so a file the node
+    cannot start with stops it at once (exit 2, the key named), as it does
+    `sim` and `monitor`, instead of waiting for a configure to fail."""
+    typo = tmp_path / 'typo.yaml'
+    typo.write_text('blade_sim:\n  ros__parameters:\n    publish_rat: 50\n')
+    integer = tmp_path / 'integer.yaml'
+    integer.write_text('/**:\n  ros__parameters:\n    ry_limit: 8\n')
+    runs = {}
+    try:
+        for module, path, words in (('sim_node', typo, 'unknown parameter(s) publish_rat'),
+                                    ('monitor_node', integer, 'ry_limit: wrong type')):
+            runs[module] = (subprocess.Popen(
+                [sys.executable, '-c',
+                 f'from blade_osc.{module} import lifecycle_main; lifecycle_main()',
+                 '--ros-args', '--params-file', str(path)],
+                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                text=True, cwd=rp.REPO), words)
+        for module, (process, words) in runs.items():
+            _, stderr = process.communicate(timeout=rp.STARTUP_TIMEOUT)
+            assert process.returncode == 2, (module, stderr[-2000:])
+            assert words in stderr and 'Traceback' not in stderr, (module, stderr[-2000:])
+    finally:
+        for process, _ in runs.values():
+            if process.poll() is None:
+                process.kill()
+                process.wait()
