@@ -75,7 +75,10 @@ class Emulator:
         self.integrator = RigIntegrator(self.params, self.dt)
         self.mode = 'torque'
         self.command = self.params.brake_torque
-        self.latched_at = 0.0  # +-L while the bead rests on an end stop (halt)
+        self.latched_at = 0.0  # +-L while the bead rests on an end stop
+        # The end_stop mode of the hit that latched it: a halt holds until
+        # reset() even if end_stop is set to bounce meanwhile ("at the next hit").
+        self.halted = False
         self.t_end_stop = None
         self.failure = None
         self.last_command_step = 0  # the start's brake law counts as a command
@@ -257,7 +260,7 @@ class Emulator:
                 chunk = min(steps, self._steps_to_timeout())
                 if not self.latched_at:
                     done = integrator.run(chunk, x_limit=self.params.half_length)
-                elif self.limits.end_stop == 'halt':
+                elif self.halted:
                     done = integrator.run(chunk, pinned_x=self.latched_at)
             if done == 0:
                 self._step()
@@ -296,7 +299,7 @@ class Emulator:
             return
         state = integrator.state
         if self.latched_at:
-            if self.limits.end_stop == 'bounce' and self._pulled_inward(integrator.t, state):
+            if not self.halted and self._pulled_inward(integrator.t, state):
                 # Resting on the stop, now pulled off it: the bead leaves at
                 # the instant inside the step where the pull turned inward,
                 # not at the step's end. Stepped freely from its start, it
@@ -342,6 +345,7 @@ class Emulator:
                 state[:] = rest
                 return
         self.latched_at = side
+        self.halted = self.limits.end_stop == 'halt'
         state[1], state[2] = side, 0.0
 
     def _pulled_inward(self, t: float, state) -> bool:

@@ -361,6 +361,38 @@ def test_bounce_rest_is_released_when_pulled_inward():
     assert em.state[1] < 0.9
 
 
+def test_a_halt_holds_until_reset_when_end_stop_becomes_bounce():
+    """end_stop applies at the next hit: a bead halted on the stop stays
+    there when end_stop is set to bounce meanwhile, with the pull inward
+    (before, the halt turned into a bounce-mode rest and the bead left the
+    stop without ~/reset); reset() frees it."""
+    p = scenario('transient_iv')
+    em = Emulator(p, DT, Limits(end_stop='halt'))
+    em.advance(5000)
+    assert em.state[1] == 1.0 and em.end_stop_hits == 1
+    em.limits.end_stop = 'bounce'  # as the sim applies a live parameter
+    em.command_omega(0.0)  # only the spring acts: inward
+    em.advance(10_000)
+    assert (em.state[1], em.state[2], em.end_stop_hits) == (1.0, 0.0, 1)
+    em.reset()
+    assert em.latched_at == 0.0 and not em.halted
+    em.advance(100)
+    assert abs(em.state[1]) < 1.0
+
+
+def test_a_bounce_rest_is_still_released_when_end_stop_becomes_halt():
+    """The other way round: a bead resting on the stop in bounce mode keeps
+    that mode's release (end_stop halt applies at the next hit)."""
+    p = scenario('transient_iv')
+    em = Emulator(p, DT, Limits(end_stop='bounce', restitution=0.5))
+    em.advance(5000)
+    assert em.state[1] == 1.0
+    em.limits.end_stop = 'halt'
+    em.command_omega(0.0)
+    em.advance(10_000)
+    assert em.state[1] < 0.9
+
+
 @pytest.mark.parametrize('max_angular_accel', [0.37, 0.5, 1.0, 2.0])
 def test_bounce_rest_leaves_the_stop_when_the_pull_turns_inward(max_angular_accel):
     """A bead resting on +L leaves it at the instant inside a step where the
