@@ -62,6 +62,9 @@ class GovernorConfig:
             raise ValueError(f'direction = {self.direction!r}: must be one of {DIRECTIONS}')
         if not math.isfinite(self.omega_goal) or self.omega_goal < 0.0:
             raise ValueError(f'omega_goal = {self.omega_goal}: must be a finite number >= 0')
+        if self.direction == 'up' and self.omega_goal == 0.0:
+            # |omega| >= 0 always: it would be done at once.
+            raise ValueError("direction 'up' needs omega_goal > 0 rad/s")
 
     def reached(self, omega: float) -> bool:
         """Whether |omega| has reached the goal speed."""
@@ -120,16 +123,21 @@ NODE_NAME = 'blade_governor'
 
 
 def parameter_defaults() -> dict:
-    """The node's parameters, {name: (default, description)}: here, without
-    rclpy, so that the sim and the monitor can know them (node_runtime)."""
+    """The node's parameters, {name: (default, description, range or
+    choices)}: here, without rclpy, so that the sim and the monitor can know
+    them (node_runtime). GovernorConfig checks them together."""
+    from .params import ALL_FIELDS
     rig = read_ros_parameters(config_dir() / 'rig.yaml', node_name=NODE_NAME)
+    mass, inertia = ALL_FIELDS['mass'], ALL_FIELDS['shaft_inertia']
     return {
-        'ry_target': (float(rig['ry_limit']), 'keep |R_y| below this, N'),
-        'margin': (0.1, 'aim at (1 - margin) * ry_target'),
-        'direction': ('down', 'down: brake towards omega_goal; up: drive towards it'),
-        'omega_goal': (0.0, 'the shaft speed to reach, rad/s'),
+        'ry_target': (float(rig['ry_limit']), 'keep |R_y| below this, N', (1e-6, 1e9)),
+        'margin': (0.1, 'aim at (1 - margin) * ry_target, in [0, 1)', (0.0, 1.0)),
+        'direction': ('down', 'down: brake towards omega_goal; up: drive towards it',
+                      DIRECTIONS),
+        'omega_goal': (0.0, 'the shaft speed to reach, rad/s', (0.0, 1e6)),
         'max_brake_torque': (float(rig['max_brake_torque']),
-                             'largest |torque| commanded, N*m'),
-        'mass': (float(rig['mass']), 'mass m of the bead, kg'),
-        'shaft_inertia': (float(rig['shaft_inertia']), 'axial moment of inertia J_z, kg*m^2'),
+                             'largest |torque| commanded, N*m', (1e-6, 1e6)),
+        'mass': (float(rig['mass']), 'mass m of the bead, kg', (mass.low, mass.high)),
+        'shaft_inertia': (float(rig['shaft_inertia']), 'axial moment of inertia J_z, kg*m^2',
+                          (inertia.low, inertia.high)),
     }

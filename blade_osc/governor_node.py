@@ -9,12 +9,13 @@ Each joint_states sample (omega, x, xdot) yields one brake_torque command
 simulator's publish_rate in sim time; none before every subscriber the graph
 shows has matched (node_runtime.MatchGate), as it would be lost to that one.
 reaction_wrench gives the measured R_y, whose peak the governor reports. Once
-|omega| has reached omega_goal it logs "done" (unless it braked to rest, it
-first commands torque 0, which holds the speed; a brake holds a stopped shaft
-by itself) and exits with 0; Ctrl-C exits with 1.
+|omega| has reached omega_goal it logs "done" (unless it braked to rest, or
+the goal was met before its first command, it first commands torque 0, which
+holds the speed; a brake holds a stopped shaft by itself) and exits with 0;
+Ctrl-C exits with 1.
 
-Parameters (the rig ones default to config/rig.yaml, so --params-file
-config/rig.yaml or a scenario file works as for the other nodes):
+Parameters, read-only (the rig ones default to config/rig.yaml, so
+--params-file config/rig.yaml or a scenario file works as for the other nodes):
   ry_target         N      keep |R_y| below this (default: ry_limit, 10)
   margin            -      aim at (1 - margin) ry_target (0.1)
   direction         -      down | up
@@ -32,7 +33,6 @@ use_loopback_profile()  # the hard rule: DDS on loopback before rclpy is even im
 
 import rclpy  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -40,19 +40,19 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from .governor import NODE_NAME, GovernorConfig, choose_torque, parameter_defaults  # noqa: E402
-from .node_runtime import ConfigError, MatchGate, run_node  # noqa: E402
+from .node_runtime import ConfigError, MatchGate, declare_checked, run_node  # noqa: E402
 
 
 class GovernorNode(Node):
     def __init__(self):
         super().__init__(NODE_NAME)
-        values = {}
-        for name, (default, description) in parameter_defaults().items():
-            try:
-                self.declare_parameter(name, default, ParameterDescriptor(description=description))
-            except Exception as error:  # a wrong type in a parameter file or -p
-                raise ConfigError(f'parameter {name}: {error}') from None
-            values[name] = self.get_parameter(name).value
+        # Read-only: the law is set up once from them, and a change accepted
+        # but never applied would break the set_parameters contract. Keys of
+        # the other nodes in a shared /** file are theirs.
+        specs = {name: (default, description, bounds, True)
+                 for name, (default, description, bounds) in parameter_defaults().items()}
+        declare_checked(self, specs, refuse_unknown=False)
+        values = {name: self.get_parameter(name).value for name in specs}
         try:
             self.config = GovernorConfig(
                 mass=values['mass'], shaft_inertia=values['shaft_inertia'],
@@ -109,7 +109,9 @@ class GovernorNode(Node):
     def _finish(self, t: float, omega: float) -> None:
         self.done = True
         final = self.config.final_torque()
-        if final is not None:
+        # Only after commands of its own: a goal met by the first sample
+        # leaves the rig's command (its brake law) as it was.
+        if final is not None and self.commands:
             self.publisher.publish(Float64(data=final))
         acked = self.publisher.wait_for_all_acked(Duration(seconds=5.0))
         self.get_logger().info(

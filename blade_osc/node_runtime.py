@@ -59,15 +59,17 @@ def tool_parameter_names() -> set:
     return set(parameter_defaults()) | set(PARAMETERS)
 
 
-def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> None:
+def declare_checked(node, specs: dict, known_elsewhere: set = frozenset(),
+                    refuse_unknown: bool = True) -> None:
     """Declare every parameter of specs {name: (default, description, bounds,
     read_only)}, refusing to start (ConfigError naming the key) on a
-    parameter-file key nobody knows, a wrong type or an out-of-range value:
-    rclpy would ignore the first and raise cryptically on the others."""
+    parameter-file key nobody knows (unless not refuse_unknown), a wrong type
+    or an out-of-range value: rclpy would ignore the first and raise
+    cryptically on the others."""
     from rclpy.exceptions import (InvalidParameterTypeException,
                                   InvalidParameterValueException, ParameterException)
     # rclpy offers no public accessor for the overrides it parsed.
-    overrides = set(getattr(node, '_parameter_overrides', {}))
+    overrides = set(getattr(node, '_parameter_overrides', {})) if refuse_unknown else set()
     # Keys the package's other nodes take (config/rig.yaml) are theirs, not typos.
     unknown = sorted(overrides - set(specs) - set(known_elsewhere) - BUILTIN_PARAMETERS)
     if unknown:

@@ -177,7 +177,8 @@ def test_a_spin_down_to_a_speed_holds_it():
 
 def test_config_is_validated():
     for changes in ({'margin': 1.0}, {'ry_target': 0.0}, {'direction': 'sideways'},
-                    {'omega_goal': -1.0}, {'max_torque': math.nan}):
+                    {'omega_goal': -1.0}, {'max_torque': math.nan},
+                    {'direction': 'up', 'omega_goal': 0.0}):  # done before it starts
         with pytest.raises(ValueError):
             config(**changes)
 
@@ -276,6 +277,73 @@ def test_governor_node_started_near_the_goal_lands_on_it(tmp_path):
         assert commands and commands[-1] == 0.0, commands  # the final: hold the speed
         assert all(-2.0 - 1e-9 <= torque <= 0.0 for torque in commands), commands
         assert max(omegas) <= 3.02 + 0.2, f'ran past the goal to {max(omegas):.4f} rad/s'
+    finally:
+        probe.close()
+        processes.stop_all()
+
+
+@pytest.mark.skipif(importlib.util.find_spec('rclpy') is None, reason='rclpy not installed')
+def test_governor_refuses_bad_parameters_at_start(tmp_path):
+    """Out of range, of the wrong choice, or a spin-up with no goal: exit 2
+    with the reason, before any command."""
+    import subprocess
+    import sys
+    cases = {'margin': (['-p', 'margin:=1.5'], 'margin'),
+             'direction': (['-p', 'direction:=sideways'], 'direction'),
+             'up_to_zero': (['-p', 'direction:=up'], "direction 'up' needs omega_goal > 0")}
+    runs = {name: subprocess.Popen(
+        [sys.executable, '-m', 'blade_osc.governor_node', '--ros-args', *arguments],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=rp.REPO) for name, (arguments, _) in cases.items()}
+    try:
+        for name, process in runs.items():
+            _, stderr = process.communicate(timeout=rp.STARTUP_TIMEOUT)
+            assert process.returncode == 2, (name, stderr[-2000:])
+            assert cases[name][1] in stderr and 'Traceback' not in stderr, (name, stderr[-2000:])
+    finally:
+        for process in runs.values():
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+
+
+@pytest.mark.skipif(importlib.util.find_spec('rclpy') is None, reason='rclpy not installed')
+def test_governor_parameters_are_read_only_and_a_goal_met_at_once_commands_nothing(tmp_path):
+    """Its parameters are declared with ranges and read-only (a change was
+    accepted and never applied); a goal the rig meets at the first sample
+    (spin down to 5 rad/s at 3 rad/s) ends the run with no command, leaving
+    the rig's brake law (before: a torque 0 that replaced it)."""
+    from rcl_interfaces.srv import DescribeParameters, SetParameters
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Float64
+    processes = rp.Processes()
+    probe = rp.Probe('governor_params_probe')
+    try:
+        probe.watch(Float64, '/brake_torque')
+        processes.start(rp.sim(tmp_path, 'transient_v', '-p', 'real_time_factor:=0.5'))
+        governor = processes.start(rp.NodeProcess(
+            'governor_node', ['--ros-args', '-p', 'omega_goal:=5.0'], tmp_path / 'governor.log'))
+        node = probe.node
+        rp.wait_until(lambda: node.count_subscribers('/joint_states') >= 1
+                      and probe.subscriptions['/brake_torque'].get_publisher_count() >= 1,
+                      'the governor up', rp.STARTUP_TIMEOUT, alive=processes.assert_alive)
+        setter = node.create_client(SetParameters, '/blade_governor/set_parameters')
+        result = rp.call_service(setter, SetParameters.Request(
+            parameters=[Parameter('margin', value=0.2).to_parameter_msg()]),
+            idempotent=True).results[0]
+        assert not result.successful and 'read-only' in result.reason, result.reason
+        describe = node.create_client(DescribeParameters, '/blade_governor/describe_parameters')
+        margin, direction = rp.call_service(describe, DescribeParameters.Request(
+            names=['margin', 'direction']), idempotent=True).descriptors
+        assert margin.read_only and margin.floating_point_range
+        assert 'up' in direction.additional_constraints
+        probe.wait_for_sim_writers({'/joint_states': 1}, alive=processes.assert_alive)
+        time.sleep(1.0)  # the governor's writer matched to this probe (see above)
+        probe.unpause_sim()
+        assert governor.wait(timeout=60) == 0, governor.output()
+        assert 'done' in governor.output() and 'after 0 commands' in governor.output()
+        time.sleep(0.5)
+        assert probe.messages('/brake_torque') == []
     finally:
         probe.close()
         processes.stop_all()
