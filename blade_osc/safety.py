@@ -126,6 +126,14 @@ class MonitorConfig:
         problem = starting_law_problem(self.rig, self.max_brake_torque, self.max_omega)
         if problem:
             raise ValueError(problem)
+        # The sim's samples come every 1/publish_rate s of sim time, so at
+        # least that far apart on the wall clock at real_time_factor <= 1: a
+        # timeout within two of them latches the interlock for good.
+        if self.publish_rate > 0 and self.stale_timeout < 2.0 / self.publish_rate:
+            raise ValueError(
+                f'stale_timeout = {self.stale_timeout:g} s: must be at least two publish '
+                f'periods (2/publish_rate = {2.0 / self.publish_rate:g} s), or every sample '
+                'would be stale by the time the next one comes')
 
     @classmethod
     def from_values(cls, values: dict) -> 'MonitorConfig':

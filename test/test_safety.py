@@ -104,6 +104,9 @@ def test_defaults_match_config_rig_yaml():
     ({'brake_torque': -12.0}, ['brake_torque = -12', 'max_brake_torque = 10']),
     ({'max_brake_torque': 0.2}, ['brake_torque = 0.3', 'max_brake_torque = 0.2']),
     ({'omega0': 120.0}, ['omega0 = 120', 'max_omega = 100']),
+    # Shorter than two publish periods: stale between samples, latched for good.
+    ({'publish_rate': 1, 'stale_timeout': 0.5}, ['stale_timeout = 0.5', '2/publish_rate = 2']),
+    ({'stale_timeout': 0.015}, ['stale_timeout = 0.015', '0.02 s']),
 ])
 def test_bad_configuration_refused_with_reason(changes, words):
     with pytest.raises(ValueError) as error:
