@@ -16,6 +16,7 @@ from scipy.integrate import solve_ivp
 from blade_osc.closed_form import ClosedFormSolution, closed_form
 from blade_osc.params import RigParams
 from blade_osc.scenarios import load_scenario
+from rig_variants import heavier
 
 SCENARIOS = ['transient_i', 'transient_ii', 'transient_iii', 'transient_iv', 'transient_v',
              'forced']
@@ -127,6 +128,16 @@ def test_matches_dop853_over_scenario_span(name, damping):
     scenario = load_scenario(name, damping=damping)
     t = np.linspace(0.0, scenario.duration, POINTS.get(name, 101))
     assert_matches_dop853(scenario.params, t)
+
+
+@pytest.mark.parametrize('name', SCENARIOS)
+def test_matches_dop853_heavier_rig(name):
+    """The same at damping 0.5 with a 2.5 kg bead on a 2 kg m^2 shaft (heavier),
+    through the brake stop (at 10 s) to 14 s where the shaft stops: every
+    division by m or J_z counts (at m = J_z = 1 none does)."""
+    scenario = load_scenario(name, damping=0.5)
+    t_end = 14.0 if scenario.params.brake_torque > 0 else scenario.duration
+    assert_matches_dop853(heavier(scenario.params), np.linspace(0.0, t_end, 57))
 
 
 @pytest.mark.parametrize('name,damping', [('transient_i', 0.0), ('transient_i', 1.0),
@@ -365,11 +376,12 @@ def test_overdamped():
     assert relative_error(v, cp * lp * np.exp(lp * t) + cm * lm * np.exp(lm * t)) <= 1e-13
 
 
-@pytest.mark.parametrize('damping', [0.0, 1.0])
+@pytest.mark.parametrize('damping', [0.0, 0.7])
 def test_zero_stiffness_forced(damping):
-    """k2/m = omega0^2 (K = 0) with f = 1: x = x0 + f t/A + (v0 - f/A)(1 - e^{-At})/A, or
-    x0 + v0 t + f t^2/2 for A = 0 (1e-14); and K = 1e-9 stays within 1e-8 of DOP853."""
-    p = load_scenario('transient_v', k2=9.0, damping=damping, axial_force=1.0,
+    """k2/m = omega0^2 (K = 0) with f = 1.3: x = x0 + f t/A + (v0 - f/A)(1 - e^{-At})/A,
+    or x0 + v0 t + f t^2/2 for A = 0 (1e-14); and K = 1e-9 stays within 1e-8 of DOP853.
+    (Not A = f = 1, where f/A, f/A^2 and 1/A coincide.)"""
+    p = load_scenario('transient_v', k2=9.0, damping=damping, axial_force=1.3,
                       x0=0.2, v0=0.5).params
     t = np.linspace(0.0, 10.0, 101)
     x, v = closed_form(p, t)

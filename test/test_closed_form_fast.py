@@ -25,6 +25,7 @@ from blade_osc.closed_form import closed_form
 from blade_osc.closed_form_fast import FAST_RTOL, closed_form_fast
 from blade_osc.params import RigParams
 from blade_osc.scenarios import load_scenario
+from rig_variants import heavier
 
 SCENARIOS = ['transient_i', 'transient_ii', 'transient_iii', 'transient_iv', 'transient_v',
              'forced']
@@ -93,6 +94,15 @@ def test_scenarios_fast_without_fallback(name, damping):
     auto, fast = check(scenario.params, scenario.duration, POINTS.get(name, 101),
                        expect_fallback=False)
     assert np.max(fast.error_estimate) <= FAST_RTOL
+
+
+@pytest.mark.parametrize('name', SCENARIOS)
+def test_heavier_rig_fast_without_fallback(name):
+    """The same at damping 0.5 with a 2.5 kg bead on a 2 kg m^2 shaft (heavier), through
+    the brake stop to 14 s where the shaft stops: every division by m or J_z counts."""
+    scenario = load_scenario(name, damping=0.5)
+    t_end = 14.0 if scenario.params.brake_torque > 0 else scenario.duration
+    check(heavier(scenario.params), t_end, 57, expect_fallback=False)
 
 
 @pytest.mark.parametrize('name,damping', [('transient_i', 0.0), ('transient_i', 1.0),
@@ -173,7 +183,8 @@ def test_constant_omega_near_critical(damping, force):
 def test_constant_omega_exact_forms():
     """Elementary exact solutions: x = sin t (A = 0, K = 1) to 1e-15; critical damping
     x = e^{-t}(x0 + (v0 + x0) t) to 1e-14; zero stiffness K = 0 with f = 1 (and K = 1e-9,
-    overdamped with lambda+ ~ -1e-9) to 1e-14 of the span."""
+    overdamped with lambda+ ~ -1e-9) to 1e-14 of the span (at A = 0.7 and f = 1.3, where
+    f/A, f/A^2 and 1/A differ)."""
     t = np.linspace(0.0, 10.0, 101)
     x = closed_form_fast(load_scenario('transient_v', damping=0.0).params, t).x
     assert np.max(np.abs(x - np.sin(t))) <= 1e-15
@@ -182,14 +193,16 @@ def test_constant_omega_exact_forms():
     exact = np.exp(-t) * (p.x0 + (p.v0 + p.x0) * t)
     assert np.max(np.abs(x - exact)) <= 1e-14 * np.max(np.abs(exact))
     for k2 in (9.0, 9.0 + 1e-9):
-        p = load_scenario('transient_v', k2=k2, damping=1.0, axial_force=1.0, x0=0.2,
+        p = load_scenario('transient_v', k2=k2, damping=0.7, axial_force=1.3, x0=0.2,
                           v0=0.5).params
         fast = closed_form_fast(p, t)
         assert not fast.fell_back.any()
         x_ref = closed_form(p, t)[0]
         assert np.max(np.abs(fast.x - x_ref)) <= 1e-14 * np.max(np.abs(x_ref))
-    x_zero = p.x0 + t / 1.0 + (p.v0 - 1.0) * -np.expm1(-t)
-    assert np.max(np.abs(closed_form_fast(p.replace(k2=9.0), t).x - x_zero)) <= 1e-14 * 11
+    A, f = p.damping_rate, p.axial_accel
+    x_zero = p.x0 + f * t / A + (p.v0 - f / A) * -np.expm1(-A * t) / A
+    assert (np.max(np.abs(closed_form_fast(p.replace(k2=9.0), t).x - x_zero))
+            <= 1e-14 * np.max(np.abs(x_zero)))
 
 
 def test_near_critical_difference_quotients():
@@ -281,8 +294,9 @@ def test_outside_the_domain_everything_falls_back():
 def test_random_parameters(seed):
     """Random rig (k2 in [1, 40], damping in [0, 3], |brake| in [0.1, 0.5] N m (braking
     when forced, so the mpmath reference stays quick), omega0 in [0, 5], forced every
-    other seed) over [0, 6] s: 'auto' <= 1e-10 (span and pointwise), and the estimate is
-    never below the actual error of the double values."""
+    other seed; then m and J_z scaled by [0.3, 3] each, heavier) over [0, 6] s: 'auto'
+    <= 1e-10 (span and pointwise), and the estimate is never below the actual error of
+    the double values."""
     rng = np.random.default_rng(seed)
     forced = seed % 2 == 1
     brake = float(rng.uniform(0.1, 0.5)) * (1 if forced or rng.random() < 0.5 else -1)
@@ -290,7 +304,8 @@ def test_random_parameters(seed):
                   brake_torque=brake, omega0=float(rng.uniform(0, 5)),
                   x0=float(rng.uniform(-0.5, 0.5)), v0=float(rng.uniform(-1, 1)),
                   axial_force=float(rng.uniform(-1, 1)) if forced else 0.0)
-    check(p, 6.0, 25)
+    # The same motion with another m and J_z (drawn after the rest, which stays as it was).
+    check(heavier(p, float(rng.uniform(0.3, 3)), float(rng.uniform(0.3, 3))), 6.0, 25)
 
 
 # -- 5. why not parabolic cylinder functions everywhere ------------------------------------

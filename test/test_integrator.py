@@ -20,6 +20,7 @@ from blade_osc import load_scenario, RigParams
 from blade_osc.integrator import RigIntegrator
 from blade_osc.omega_law import brake_law, OmegaRamp, time_of_angle, torque_law
 from blade_osc.simulate import simulate
+from rig_variants import heavier
 
 RTOL, ATOL = 1e-13, 1e-15
 DAMPINGS = (0.0, 0.5, 1.0, 2.0)
@@ -109,15 +110,6 @@ def params(name, **changes):
     return load_scenario(name, **changes).params
 
 
-def heavier(p, factor=2.5):
-    """The same motion per unit mass with a bead `factor` times heavier: k1, k2,
-    damping and the axial force scaled with the mass. Every scenario has m = 1 kg,
-    where a missing division by m (or a missing factor m in R_y, R_z) changes
-    nothing; here it changes k2/m from 10 to 25 1/s^2, R_y by 2.5x."""
-    return p.replace(mass=p.mass * factor, k1=p.k1 * factor, k2=p.k2 * factor,
-                     damping=p.damping * factor, axial_force=p.axial_force * factor)
-
-
 def max_errors(traj, ref):
     y = ref(traj.t)
     return {name: float(np.max(np.abs(getattr(traj, name) - y[i])))
@@ -145,7 +137,8 @@ def test_scenarios_are_the_ones_these_tests_assume():
 @pytest.mark.parametrize('name', ['transient_i', 'transient_ii', 'transient_iii',
                                   'transient_v', 'forced'])
 def test_simulate_matches_dop853(name, damping, heavy):
-    """heavy: the scenario with a 2.5 kg bead (heavier), the reference's m with it."""
+    """heavy: the scenario with a 2.5 kg bead on a 2 kg m^2 shaft (heavier), the
+    reference's m and J_z with it."""
     p = params(name, damping=damping)
     p = heavier(p) if heavy else p
     traj = simulate(p, 10.0, 1e-3)
@@ -195,8 +188,10 @@ def test_observed_order_is_four():
 
 @pytest.mark.parametrize('v0', [1.0, -1.0])
 @pytest.mark.parametrize('damping', DAMPINGS)
-def test_exit_time_matches_event_location(damping, v0):
-    p = params('transient_iv', damping=damping, v0=v0)
+@pytest.mark.parametrize('half_length', [1.0, 0.6])
+def test_exit_time_matches_event_location(damping, v0, half_length):
+    """half_length 0.6: the exit is at |x| = L, not 1 m."""
+    p = params('transient_iv', damping=damping, v0=v0, half_length=half_length)
     ref = Reference(p, 10.0, exit=True)
     assert ref.t_exit is not None
     side = math.copysign(p.half_length, v0)
@@ -239,8 +234,9 @@ def away_from_the_stop(p, t):
                                         ('transient_iii', 10.0), ('transient_iv', 10.0),
                                         ('transient_v', 10.0), ('forced', 10.0)])
 def test_reactions_match_reference(name, t_end, heavy):
+    """heavy: also Mars's gravity, which no formula may take for 9.81."""
     p = params(name, z0=0.05, zdot0=-0.3)
-    p = heavier(p) if heavy else p
+    p = heavier(p).replace(gravity=3.71) if heavy else p
     traj = simulate(p, t_end, 1e-3)
     ref = Reference(p, t_end, exit=True)
     theta, x, xdot, z, zdot = ref(traj.t)
