@@ -289,7 +289,42 @@ def test_outside_the_domain_everything_falls_back():
     assert np.array_equal(auto.x, x_ref) and np.array_equal(auto.xdot, v_ref)
 
 
-# -- 4. random parameters: the estimate is honest ----------------------------------------
+# -- 4. the estimate sees an error hyp1f1 could make ---------------------------------------
+@pytest.mark.parametrize('cell', ['first', 'middle'])
+@pytest.mark.parametrize('name', ['transient_i', 'transient_iii', 'transient_iv', 'forced'])
+def test_the_estimate_covers_an_anchor_error_the_wronskian_cannot_see(name, cell, monkeypatch):
+    """One cell's hyp1f1 anchors off by y1 += 1e-8 y2 (and y1' += 1e-8 y2'): still an exact
+    basis with W = 1, so only the cell-to-cell mismatches can reveal it. The double values
+    are then off by 6e-10 to 1e-8 of the state; the estimate is not below the actual error
+    at any point (the mismatch carried by the computed basis in the oscillatory region,
+    transient I, by the Gronwall bound beyond the turning point, transient IV), and
+    'auto' sends every point it cannot certify to mpmath: <= 1e-10 of the state size."""
+    from blade_osc import closed_form_fast as fast_module
+    anchors = fast_module._kummer_direct
+
+    def off_by_a_little(nu, s):
+        out = anchors(nu, s)
+        k = 1 if cell == 'first' else np.size(s) // 2   # cell 0 holds t = 0 (s0) here
+        out[0, k] += 1e-8 * out[2, k]
+        out[1, k] += 1e-8 * out[3, k]
+        return out
+    monkeypatch.setattr(fast_module, '_kummer_direct', off_by_a_little)
+    scenario = load_scenario(name)
+    t, x_ref, v_ref = reference(scenario.params, scenario.duration, POINTS.get(name, 101))
+    fast = closed_form_fast(scenario.params, t, fallback=False)
+    _, _, actual = errors(scenario.params, t, fast.x, fast.xdot, x_ref, v_ref)
+    assert np.max(actual) > 3 * FAST_RTOL, np.max(actual)   # there to be seen, and to matter
+    assert np.all(actual <= np.maximum(fast.error_estimate, 1e-15)), (
+        np.max(actual / fast.error_estimate))
+    auto = closed_form_fast(scenario.params, t)
+    assert auto.fell_back.any()
+    # What the estimate certifies: relative to the state size (a certified point near a
+    # zero of x may be off by more than 1e-10 of |x| there, unlike the usual ~1e-14).
+    span, _, state = errors(scenario.params, t, auto.x, auto.xdot, x_ref, v_ref)
+    assert span <= FAST_RTOL and np.max(state) <= FAST_RTOL, (span, np.max(state))
+
+
+# -- 5. random parameters: the estimate is honest ----------------------------------------
 @pytest.mark.parametrize('seed', range(10))
 def test_random_parameters(seed):
     """Random rig (k2 in [1, 40], damping in [0, 3], |brake| in [0.1, 0.5] N m (braking
@@ -308,7 +343,7 @@ def test_random_parameters(seed):
     check(heavier(p, float(rng.uniform(0.3, 3)), float(rng.uniform(0.3, 3))), 6.0, 25)
 
 
-# -- 5. why not parabolic cylinder functions everywhere ------------------------------------
+# -- 6. why not parabolic cylinder functions everywhere ------------------------------------
 def test_pbdv_pbvv_lose_digits_where_they_are_not_trusted():
     """scipy's pbdv/pbvv against mpmath (D_nu = pcfd, V(a, .) = pcfv, a = -nu - 1/2):
     pbdv at negative arguments (nu = 15.75 and 2.7, x = -6) is off by > 1e-3 and > 1e-6,
