@@ -324,6 +324,43 @@ def test_the_estimate_covers_an_anchor_error_the_wronskian_cannot_see(name, cell
     assert span <= FAST_RTOL and np.max(state) <= FAST_RTOL, (span, np.max(state))
 
 
+@pytest.mark.parametrize('reach', [4.0, 4.5, 5.0])
+@pytest.mark.parametrize('name', ['transient_i', 'transient_iii', 'transient_iv', 'forced'])
+def test_the_estimate_covers_the_taylor_truncation_of_wider_cells(name, reach, monkeypatch):
+    """Cells wider than the module's (_TAYLOR_REACH 3), so that the Taylor series' truncation
+    shows (transient IV at reach 5: 2.5e-10 of the state): the estimate is not below the
+    actual error anywhere, and 'auto' stays within 1e-10. Two guards stand behind it, each
+    enough alone (so dropping one passes): cells whose majorant tail exceeds 1e-14 of the
+    sum are not trusted (their points fall back), and the tail is part of the estimate.
+    Without both, the estimate misses the truncation (tried)."""
+    from blade_osc import closed_form_fast as fast_module
+    monkeypatch.setattr(fast_module, '_TAYLOR_REACH', reach)
+    scenario = load_scenario(name)
+    t, x_ref, v_ref = reference(scenario.params, scenario.duration, 61)
+    fast = closed_form_fast(scenario.params, t, fallback=False)
+    _, _, actual = errors(scenario.params, t, fast.x, fast.xdot, x_ref, v_ref)
+    assert np.all(actual <= np.maximum(fast.error_estimate, 1e-15)), (
+        np.max(actual / fast.error_estimate))
+    auto = closed_form_fast(scenario.params, t)
+    span, _, state = errors(scenario.params, t, auto.x, auto.xdot, x_ref, v_ref)
+    assert span <= FAST_RTOL and np.max(state) <= FAST_RTOL, (span, np.max(state))
+
+
+def test_gauss_legendre_pieces_meet_their_stated_accuracy():
+    """The forcing integrals' rule: _GL_NODES nodes on pieces of _GL_REACH / rate, for
+    which the estimate allows _GL_ACCURACY of the integral of |integrand|. Checked on
+    e^(lambda t) for every direction of lambda with |lambda| = rate (growth, decay and
+    oscillation at the local rate), against the exact integral."""
+    from blade_osc.closed_form_fast import _GL_ACCURACY, _GL_NODES, _GL_REACH
+    nodes, weights = np.polynomial.legendre.leggauss(_GL_NODES)
+    for angle in np.linspace(0.0, math.pi, 25):
+        lam = _GL_REACH * complex(math.cos(angle), math.sin(angle))   # on [0, 1]
+        quadrature = np.sum(weights / 2 * np.exp(lam * (nodes + 1) / 2))
+        exact = complex(mpmath.expm1(lam) / lam)
+        of_abs = math.expm1(lam.real) / lam.real if abs(lam.real) > 1e-12 else 1.0
+        assert abs(quadrature - exact) <= _GL_ACCURACY * of_abs, (angle, quadrature - exact)
+
+
 # -- 5. random parameters: the estimate is honest ----------------------------------------
 @pytest.mark.parametrize('seed', range(10))
 def test_random_parameters(seed):
