@@ -6,5 +6,5 @@
   ros__parameters:
     k2: 30.0
     brake_torque: -0.3
-    damping: 1.0
+    damping: 1.0  # N s/m: A = 1 1/s; the paper's four A values are not given (README)
     duration: 10.0  # s: the paper's span; the simulator pauses there
