@@ -40,18 +40,21 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from .governor import NODE_NAME, GovernorConfig, choose_torque, parameter_defaults  # noqa: E402
-from .node_runtime import ConfigError, MatchGate, declare_checked, run_node  # noqa: E402
+from .node_runtime import (ConfigError, MatchGate, declare_checked, run_node,  # noqa: E402
+                           tool_parameter_names)
+from .scenarios import config_dir, read_ros_parameters  # noqa: E402
 
 
 class GovernorNode(Node):
     def __init__(self):
         super().__init__(NODE_NAME)
         # Read-only: the law is set up once from them, and a change accepted
-        # but never applied would break the set_parameters contract. Keys of
-        # the other nodes in a shared /** file are theirs.
+        # but never applied would break the set_parameters contract. The rig's
+        # keys (config/rig.yaml, a scenario file) are the other nodes', not typos.
         specs = {name: (default, description, bounds, True)
                  for name, (default, description, bounds) in parameter_defaults().items()}
-        declare_checked(self, specs, refuse_unknown=False)
+        declare_checked(self, specs, known_elsewhere=set(read_ros_parameters(
+            config_dir() / 'rig.yaml')) | tool_parameter_names())
         values = {name: self.get_parameter(name).value for name in specs}
         try:
             self.config = GovernorConfig(
@@ -110,7 +113,7 @@ class GovernorNode(Node):
         self.done = True
         final = self.config.final_torque()
         # Only after commands of its own: a goal met by the first sample
-        # leaves the rig's command (its brake law) as it was.
+        # leaves the command in force (the brake law, or another node's) as it was.
         if final is not None and self.commands:
             self.publisher.publish(Float64(data=final))
         acked = self.publisher.wait_for_all_acked(Duration(seconds=5.0))

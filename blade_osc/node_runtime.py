@@ -59,17 +59,15 @@ def tool_parameter_names() -> set:
     return set(parameter_defaults()) | set(PARAMETERS)
 
 
-def declare_checked(node, specs: dict, known_elsewhere: set = frozenset(),
-                    refuse_unknown: bool = True) -> None:
+def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> None:
     """Declare every parameter of specs {name: (default, description, bounds,
     read_only)}, refusing to start (ConfigError naming the key) on a
-    parameter-file key nobody knows (unless not refuse_unknown), a wrong type
-    or an out-of-range value: rclpy would ignore the first and raise
-    cryptically on the others."""
+    parameter-file key nobody knows, a wrong type or an out-of-range value:
+    rclpy would ignore the first and raise cryptically on the others."""
     from rclpy.exceptions import (InvalidParameterTypeException,
                                   InvalidParameterValueException, ParameterException)
     # rclpy offers no public accessor for the overrides it parsed.
-    overrides = set(getattr(node, '_parameter_overrides', {})) if refuse_unknown else set()
+    overrides = set(getattr(node, '_parameter_overrides', {}))
     # Keys the package's other nodes take (config/rig.yaml) are theirs, not typos.
     unknown = sorted(overrides - set(specs) - set(known_elsewhere) - BUILTIN_PARAMETERS)
     if unknown:
@@ -77,7 +75,7 @@ def declare_checked(node, specs: dict, known_elsewhere: set = frozenset(),
                           f'{", ".join(sorted(specs))}')
     for name, (value, description, bounds, read_only) in specs.items():
         if node.has_parameter(name):
-            continue  # a lifecycle node configured again keeps its parameters
+            continue  # declared already: by a lifecycle node's constructor, or a configure before
         try:
             node.declare_parameter(name, value,
                                    descriptor(name, description, bounds, read_only, value))

@@ -34,7 +34,7 @@ from .params import RigParams  # noqa: E402
 from .scenarios import config_dir, load_scenario, read_ros_parameters, scenario_names  # noqa: E402
 from .simulate import simulate  # noqa: E402
 
-DAMPINGS = (0.0, 0.5, 1.0, 2.0)  # N*s/m: the paper's four cases
+DAMPINGS = (0.0, 0.5, 1.0, 2.0)  # N*s/m: four A values (the paper's are not given; README)
 # Closed-form markers per second of curve, and at most per curve: mpmath
 # takes ~3 ms a point (30 ms when forced).
 CLOSED_FORM_RATE = 10.0  # 1/s

@@ -127,13 +127,14 @@ class MonitorConfig:
         if problem:
             raise ValueError(problem)
         # The sim's samples come every 1/publish_rate s of sim time, so at
-        # least that far apart on the wall clock at real_time_factor <= 1: a
-        # timeout within two of them latches the interlock for good.
+        # least that far apart on the wall clock at real_time_factor <= 1:
+        # below one period every sample is stale before the next comes (the
+        # interlock latches for good), below two ordinary jitter trips it.
         if self.publish_rate > 0 and self.stale_timeout < 2.0 / self.publish_rate:
             raise ValueError(
                 f'stale_timeout = {self.stale_timeout:g} s: must be at least two publish '
-                f'periods (2/publish_rate = {2.0 / self.publish_rate:g} s), or every sample '
-                'would be stale by the time the next one comes')
+                f'periods (2/publish_rate = {2.0 / self.publish_rate:g} s); below one every '
+                'sample is stale before the next comes, below two ordinary jitter trips it')
 
     @classmethod
     def from_values(cls, values: dict) -> 'MonitorConfig':

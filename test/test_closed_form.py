@@ -133,7 +133,7 @@ def test_matches_dop853_over_scenario_span(name, damping):
 @pytest.mark.parametrize('name', SCENARIOS)
 def test_matches_dop853_heavier_rig(name):
     """The same at damping 0.5 with a 2.5 kg bead on a 2 kg m^2 shaft (heavier),
-    through the brake stop (at 10 s) to 14 s where the shaft stops: every
+    to 14 s, 4 s past the brake stop (at 10 s, as at 1 kg m^2) where it is braked: every
     division by m or J_z counts (at m = J_z = 1 none does)."""
     scenario = load_scenario(name, damping=0.5)
     t_end = 14.0 if scenario.params.brake_torque > 0 else scenario.duration

@@ -99,7 +99,7 @@ def test_scenarios_fast_without_fallback(name, damping):
 @pytest.mark.parametrize('name', SCENARIOS)
 def test_heavier_rig_fast_without_fallback(name):
     """The same at damping 0.5 with a 2.5 kg bead on a 2 kg m^2 shaft (heavier), through
-    the brake stop to 14 s where the shaft stops: every division by m or J_z counts."""
+    to 14 s, 4 s past the brake stop (at 10 s): every division by m or J_z counts."""
     scenario = load_scenario(name, damping=0.5)
     t_end = 14.0 if scenario.params.brake_torque > 0 else scenario.duration
     check(heavier(scenario.params), t_end, 57, expect_fallback=False)

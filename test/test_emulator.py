@@ -748,7 +748,7 @@ def test_advance_in_runs_equals_step_by_step(case):
                 em.set_command_timeout(seconds)
                 em.set_params(new)
         assert _bits(fast.state) == _bits(reference.state)
-        for field in ('step_count', 'end_stop_hits', 't_end_stop', 'latched_at',
+        for field in ('step_count', 'end_stop_hits', 't_end_stop', 'latched_at', 'halted',
                       'command_timeouts', 'timed_out', 'timed_out_at', 'last_command_step',
                       'mode', 'command', 'failure'):
             assert getattr(fast, field) == getattr(reference, field), field

@@ -284,11 +284,14 @@ def test_governor_node_started_near_the_goal_lands_on_it(tmp_path):
 
 @pytest.mark.skipif(importlib.util.find_spec('rclpy') is None, reason='rclpy not installed')
 def test_governor_refuses_bad_parameters_at_start(tmp_path):
-    """Out of range, of the wrong choice, or a spin-up with no goal: exit 2
-    with the reason, before any command."""
+    """Out of range (the declared range, and GovernorConfig's), a wrong choice,
+    a misspelled key, or a spin-up with no goal: exit 2 with the reason,
+    before any command."""
     import subprocess
     import sys
     cases = {'margin': (['-p', 'margin:=1.5'], 'margin'),
+             'ry_target': (['-p', 'ry_target:=1e10'], 'ry_target'),   # the range alone
+             'typo': (['-p', 'omega_gaol:=2.0'], 'unknown parameter(s) omega_gaol'),
              'direction': (['-p', 'direction:=sideways'], 'direction'),
              'up_to_zero': (['-p', 'direction:=up'], "direction 'up' needs omega_goal > 0")}
     runs = {name: subprocess.Popen(
