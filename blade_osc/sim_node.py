@@ -867,6 +867,8 @@ class SimRig(Entities):
         if self.faults.active() != 'none':
             status.message += f' (fault injection: {self.faults.active()})'
         now = time.monotonic_ns()
+        running = self.active and not self.paused and not self.halt_reason
+        lag = max(0.0, self.pacer.lag(now, emulator.step_count))
 
         def ms(histogram, q):
             duration = histogram.percentile(q)
@@ -885,7 +887,9 @@ class SimRig(Entities):
                   'wakeup_work_p50_ms': ms(work, 50),
                   'wakeup_work_p99_ms': ms(work, 99),
                   'wakeup_work_max_ms': f'{work.max_ns * 1e-6:.3f}',
-                  'lag_s': f'{max(0.0, self.pacer.lag(now, emulator.step_count)):.6f}',
+                  # Behind the schedule only while it runs: paused, halted or
+                  # inactive there is none (it restarts from the current step).
+                  'lag_s': f'{lag if running else 0.0:.6f}',
                   'real_time_factor': f'{self.pacer.real_time_factor:g}',
                   'scheduling': self.scheduling,
                   'stream_depth': str(self.stream_depth),

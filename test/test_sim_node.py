@@ -653,8 +653,8 @@ def test_transient_i_matches_the_closed_form_at_every_published_sample(sims, pro
     rig.pause(False)
     rig.run_until(marks, 10.0, streams=('clock', 'wrench'))
     # duration: 10 s in the scenario file: the sim pauses there by itself.
-    rig.latest_diag(lambda d: (d.message, d.values['sim_time']) == ('paused', '10.000000'),
-                    marks['diag'], 'the sim to pause at duration = 10 s')
+    at_end = rig.latest_diag(lambda d: (d.message, d.values['sim_time']) == ('paused', '10.000000'),
+                             marks['diag'], 'the sim to pause at duration = 10 s')
     joints = rig.since_reset(marks)
     clocks = rig.since_reset(marks, 'clock')
     wrenches = rig.since_reset(marks, 'wrench')
@@ -692,6 +692,11 @@ def test_transient_i_matches_the_closed_form_at_every_published_sample(sims, pro
     assert np.abs(force[:-1, 1] - r_y[:-1]).max() < 1e-9
     assert np.abs(force[:, 2] + params.k1 * z).max() < 1e-9
     assert np.all(force[:, 0] == 0.0)
+    # Paused at the duration there is no schedule to lag behind (lag_s grew with
+    # the wall clock before: 1 s more each second).
+    later = rig.latest_diag(lambda d: d.message == 'paused' and d.recv >= at_end.recv + 1.5,
+                            marks['diag'], 'the paused sim 1.5 s on')
+    assert later.values['lag_s'] == '0.000000', later.values
     probe.assert_all_finite()
 
 
