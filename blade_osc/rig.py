@@ -107,7 +107,11 @@ class Watcher:
         from geometry_msgs.msg import WrenchStamped
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
-        self.t = self.x = self.omega = self.r_y = math.nan
+        self.t = math.nan  # the latest joint_states stamp, s
+        self.shown_t = self.x = self.omega = self.r_y = math.nan  # of the status line
+        # The latest samples of each stream by stamp, so that the status line
+        # shows x and R_y of one instant (they arrive separately, either first).
+        self._joints_at, self._r_y_at = {}, {}
         self.peak_r_y = 0.0
         self.peak_x = 0.0
         self.levels = {}  # status name -> level
@@ -127,12 +131,22 @@ class Watcher:
 
     def _on_joints(self, msg):
         self.t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        self.omega, self.x = msg.velocity[0], msg.position[1]
-        self.peak_x = max(self.peak_x, abs(self.x))
+        self.peak_x = max(self.peak_x, abs(msg.position[1]))
+        self._keep(self._joints_at, msg.header.stamp, (self.t, msg.position[1], msg.velocity[0]))
 
     def _on_wrench(self, msg):
-        self.r_y = msg.wrench.force.y
-        self.peak_r_y = max(self.peak_r_y, abs(self.r_y))
+        self.peak_r_y = max(self.peak_r_y, abs(msg.wrench.force.y))
+        self._keep(self._r_y_at, msg.header.stamp, msg.wrench.force.y)
+
+    def _keep(self, samples: dict, stamp, value) -> None:
+        samples[(stamp.sec, stamp.nanosec)] = value
+        if len(samples) > 100:
+            del samples[min(samples)]
+        both = self._joints_at.keys() & self._r_y_at.keys()
+        if both:
+            latest = max(both)
+            (self.shown_t, self.x, self.omega), self.r_y = (self._joints_at[latest],
+                                                            self._r_y_at[latest])
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
@@ -162,7 +176,8 @@ class Watcher:
         return LEVEL_NAMES.get(max(levels), '?') if levels else 'waiting'
 
     def status_line(self) -> str:
-        return (f't = {self.t:7.3f} s   x = {self.x:+.4f} m   R_y = {self.r_y:+8.3f} N   '
+        """The latest instant both streams have reached: t, x, R_y, omega."""
+        return (f't = {self.shown_t:7.3f} s   x = {self.x:+.4f} m   R_y = {self.r_y:+8.3f} N   '
                 f'omega = {self.omega:6.3f} rad/s   monitor: {self.monitor_level()}')
 
 
@@ -245,18 +260,22 @@ def stop_processes(children: dict) -> set[str]:
     return interrupted
 
 
-def bag_summary(bag: Path) -> tuple[float, float, float]:
-    """Peak |x| and |R_y| of every recorded sample, and the latest joint_states
-    stamp (sim time, s)."""
+def bag_summary(bag: Path, t_end_stop: float = math.inf) -> tuple[float, float, float, float]:
+    """Peak |x| and |R_y| of every recorded sample, the latest joint_states
+    stamp (sim time, s), and the peak |R_y| up to t_end_stop (the bead held
+    on the stop after it: then the interlock's brake sets R_y)."""
     from .record import read_bag
-    peak_x = peak_r_y = t_last = 0.0
+    peak_x = peak_r_y = peak_r_y_on_rod = t_last = 0.0
     for topic, _, _, msg in read_bag(bag, ['/joint_states', '/reaction_wrench']):
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         if topic == '/joint_states':
             peak_x = max(peak_x, abs(msg.position[1]))
-            t_last = max(t_last, msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+            t_last = max(t_last, t)
         else:
             peak_r_y = max(peak_r_y, abs(msg.wrench.force.y))
-    return peak_x, peak_r_y, t_last
+            if t <= t_end_stop:
+                peak_r_y_on_rod = max(peak_r_y_on_rod, abs(msg.wrench.force.y))
+    return peak_x, peak_r_y, t_last, peak_r_y_on_rod
 
 
 def run_label(args) -> str:
@@ -306,6 +325,7 @@ def main(argv=None) -> int:
     children = {name: subprocess.Popen(command, start_new_session=True)
                 for name, command in commands.items()}
     stopped, interrupted = [], set()
+    interactive, last_line = sys.stdout.isatty(), None
     signal.signal(signal.SIGINT, lambda *_: stopped.append(True))
     signal.signal(signal.SIGTERM, lambda *_: stopped.append(True))
     try:
@@ -315,7 +335,6 @@ def main(argv=None) -> int:
                                     sim_values=lambda: watcher.sim_values):
             return 1
         watcher.started = True
-        interactive = sys.stdout.isatty()
         next_line = time.monotonic()
         while not stopped:
             executor.spin_once(timeout_sec=0.05)
@@ -329,7 +348,8 @@ def main(argv=None) -> int:
                 break
             if time.monotonic() >= next_line:
                 next_line += 0.25 if interactive else 1.0
-                print(watcher.status_line(), end='\r' if interactive else '\n', flush=True)
+                last_line = watcher.status_line()
+                print(last_line, end='\r' if interactive else '\n', flush=True)
             if args.duration > 0 and watcher.t >= args.duration - 1e-9:
                 break
             if watcher.sim_stopped:  # its duration, or a halt (the last sample may be lost)
@@ -344,21 +364,33 @@ def main(argv=None) -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-    print()
-    print(watcher.status_line())
+    # The final state, on the line of the last live one (a terminal) or
+    # after it (a log), unless that already showed it.
+    final = watcher.status_line()
+    if interactive:
+        print(f'\r{final}')
+    elif final != last_line:
+        print(final)
     t_exit = watcher.t_end_stop or 'none (the bead stayed on the rod)'
     # The console's best-effort view may miss samples; the bag has them all, and
     # after a Ctrl-C more of them than the console saw (the sim runs on while the
     # recorder drains): the summary's time and peaks are then the bag's.
     sim_time, peak_x, peak_r_y = watcher.t, watcher.peak_x, watcher.peak_r_y
+    on_rod = ''
     if not args.no_record:
-        peak_x, peak_r_y, recorded = bag_summary(args.output / 'bag')
+        peak_x, peak_r_y, recorded, peak_on_rod = bag_summary(
+            args.output / 'bag', float(watcher.t_end_stop) if watcher.t_end_stop else math.inf)
         if math.isnan(sim_time) or recorded > sim_time:  # NaN: the console saw no sample
             sim_time = recorded
+        if watcher.t_end_stop:
+            # After the stop the bead is held at L while the interlock brakes
+            # (R_y = m omega' L): the model's peak is the one before.
+            on_rod = f' ({peak_on_rod:.3f} N up to the end stop)'
+
     level = ('none (no monitor)' if args.no_monitor
              else LEVEL_NAMES.get(watcher.worst_level, '?'))
     print(f'summary: {run_label(args)}, sim time {sim_time:.3f} s, bead reached the end stop at '
-          f't = {t_exit}, peak |x| = {peak_x:.4f} m, peak |R_y| = {peak_r_y:.3f} N, '
+          f't = {t_exit}, peak |x| = {peak_x:.4f} m, peak |R_y| = {peak_r_y:.3f} N{on_rod}, '
           f'worst monitor level {level}')
     if not args.no_record:
         print(f'bag: {args.output / "bag"}')

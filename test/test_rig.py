@@ -54,10 +54,10 @@ def test_rig_runs_transient_iv_records_it_and_draws_it(tmp_path):
     reference = simulate(params, duration, 1e-3)
 
     summary = re.search(r'summary: transient_iv, sim time ([\d.]+) s, bead reached the end stop '
-                        r'at t = ([\d.]+), peak \|x\| = ([\d.]+) m, peak \|R_y\| = ([\d.]+) N, '
-                        r'worst monitor level (\w+)', output)
+                        r'at t = ([\d.]+), peak \|x\| = ([\d.]+) m, peak \|R_y\| = ([\d.]+) N '
+                        r'\(([\d.]+) N up to the end stop\), worst monitor level (\w+)', output)
     assert summary, output[-4000:]
-    sim_time, t_exit, peak_x, peak_r_y, level = summary.groups()
+    sim_time, t_exit, peak_x, peak_r_y, peak_on_rod, level = summary.groups()
     assert float(sim_time) == pytest.approx(duration)
     # The sim locates the end stop inside the step, as simulate() does (6 decimals printed).
     assert float(t_exit) == pytest.approx(reference.t_exit, abs=2e-6)
@@ -67,6 +67,10 @@ def test_rig_runs_transient_iv_records_it_and_draws_it(tmp_path):
     before_exit = reference.t <= reference.t_exit
     assert float(peak_r_y) >= np.max(np.abs(reference.R_y[before_exit])) - 1e-3
     assert float(peak_r_y) == pytest.approx(10.0, abs=1e-3)
+    # The model's peak, on the rod, at the recorded 100 Hz samples (3 decimals printed).
+    samples_on_rod = reference.t[::10] <= reference.t_exit
+    assert float(peak_on_rod) == pytest.approx(
+        np.max(np.abs(reference.R_y[::10][samples_on_rod])), abs=1e-3)
     assert level == 'ERROR'
     assert re.search(r't = +[\d.]+ s +x = [+-][\d.]+ m +R_y = +[+-][\d.]+ N', output)  # status
 
@@ -109,9 +113,45 @@ def test_bag_summary_gives_the_peaks_and_the_last_samples_time(tmp_path):
         bag.write('/reaction_wrench', k,
                   types.serialize_cdr(wrench, 'geometry_msgs/msg/WrenchStamped'))
     bag.close()
-    peak_x, peak_r_y, t_last = bag_summary(tmp_path / 'bag')
-    assert (peak_x, peak_r_y) == (0.7, 6.5)
+    peak_x, peak_r_y, t_last, on_rod = bag_summary(tmp_path / 'bag')
+    assert (peak_x, peak_r_y, on_rod) == (0.7, 6.5, 6.5)
     assert t_last == pytest.approx(8.74)
+    # The peak up to an end stop at 8.2 s: the first sample's only.
+    assert bag_summary(tmp_path / 'bag', t_end_stop=8.2)[3] == 2.0
+
+
+def test_the_status_line_shows_x_and_r_y_of_one_instant():
+    """joint_states and reaction_wrench arrive separately: the line shows the
+    latest stamp both have reached (it used to put the last R_y received beside
+    the last x, up to a sample apart, and print R_y twice at two times)."""
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+    from blade_osc.rig import Watcher
+
+    class NoNode:
+        def create_subscription(self, *args, **kwargs):
+            return None
+
+    def joints(t, x):
+        msg = JointState(name=['rotor_joint', 'bead_joint', 'lift_joint'],
+                         position=[0.0, x, 0.0], velocity=[3.0, 0.0, 0.0])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), round(t % 1 * 1e9)
+        return msg
+
+    def wrench(t, r_y):
+        msg = WrenchStamped()
+        msg.wrench.force.y = r_y
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), round(t % 1 * 1e9)
+        return msg
+    watcher = Watcher(NoNode())
+    watcher._on_wrench(wrench(0.99, -0.746))
+    watcher._on_joints(joints(1.0, 0.4551))
+    assert 'R_y =     +nan N' in watcher.status_line()   # no instant with both yet
+    watcher._on_wrench(wrench(1.0, -0.805))
+    watcher._on_joints(joints(1.01, 0.4500))
+    line = watcher.status_line()
+    assert 't =   1.000 s' in line and 'x = +0.4551 m' in line and 'R_y =   -0.805 N' in line
+    assert watcher.t == pytest.approx(1.01) and watcher.peak_r_y == 0.805
 
 
 def test_rig_refuses_an_existing_run_directory(tmp_path):
