@@ -683,9 +683,19 @@ class SimRig(Entities):
         self._send_samples(samples)
 
     def _publish_end_stop_hits(self, hits: int | None = None) -> None:
-        """Publish `hits` (a sample's count), or else the emulator's count now."""
-        self._hits_published = self.emulator.end_stop_hits if hits is None else hits
-        self.end_stop_hits_pub.publish(UInt32(data=self._hits_published))
+        """Publish `hits` (a sample's count), or else the emulator's count now;
+        log a rise (at most once a second: a bouncing bead hits many times)."""
+        emulator = self.emulator
+        hits = emulator.end_stop_hits if hits is None else hits
+        if self._hits_published is not None and hits > self._hits_published:
+            self.get_logger().warning(
+                f'the bead hit the end stop: {hits} impact(s) in all, the first at t = '
+                f'{emulator.t_end_stop:.6f} s; '
+                + ('held there until ~/reset (end_stop halt)' if emulator.halted
+                   else 'it rebounds or rests there (end_stop bounce)'),
+                throttle_duration_sec=1.0)
+        self._hits_published = hits
+        self.end_stop_hits_pub.publish(UInt32(data=hits))
 
     def _log_command_timeout(self) -> None:
         self._timeout_logged = self.emulator.command_timeouts

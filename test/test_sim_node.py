@@ -1119,6 +1119,10 @@ def test_transient_iv_halts_on_the_end_stop_and_says_so(rig_iv, probe):
     # Published on the level change, with the sample that first shows the bead there.
     first_warn = next(d for d in probe.diags_since(marks['diag']) if d.level == warn.level)
     assert first_warn.stamp == stopped[0].stamp, (first_warn.stamp, stopped[0].stamp)
+    # And in the log, as a rig's operator would look first.
+    line = r'the bead hit the end stop: 1 impact\(s\) in all, the first at t = ([\d.]+) s; held'
+    rig.wait(lambda: re.search(line, rig.process.output()), 'the end-stop log line')
+    assert abs(float(re.search(line, rig.process.output()).group(1)) - t_hit) < 1e-6
     probe.assert_all_finite()
 
 
