@@ -97,6 +97,17 @@ def check_profile(profile: Profile, limits: dict[str, float] | None = None) -> P
     return profile
 
 
+def played_until(profile: Profile, until: float) -> Profile:
+    """`profile` ending at `until` s (if that is sooner): the points from then
+    on dropped, so that a run shorter than the profile ends its play too."""
+    if not (math.isfinite(until) and until > 0.0):
+        raise ValueError(f'until = {until} s: must be a finite time > 0')
+    if until >= profile.end:
+        return profile
+    kept = sum(1 for t in profile.times if t < until)
+    return Profile(profile.topic, profile.times[:kept], profile.values[:kept], until)
+
+
 def scenario_profile(name: str) -> Profile:
     """The paper's transient `name`: its constant brake torque for its duration."""
     scenario = load_scenario(name)

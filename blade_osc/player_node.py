@@ -39,8 +39,8 @@ from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from .node_runtime import MatchGate, declare_checked, run_node  # noqa: E402
-from .player import (PARAMETERS, TOPICS, Profile, load_profile, scenario_profile,  # noqa: E402
-                     stamp_ns, to_ns)
+from .player import (PARAMETERS, TOPICS, Profile, load_profile, played_until,  # noqa: E402
+                     scenario_profile, stamp_ns, to_ns)
 from .scenarios import scenario_names  # noqa: E402
 
 ACK_TIMEOUT = 5.0  # s (wall): how long to wait for the simulator to acknowledge the last command
@@ -131,15 +131,20 @@ def parse_args(argv):
     parser.add_argument('--topic', choices=sorted(TOPICS),
                         help='the command topic of --profile: brake_torque (N*m) or omega_cmd '
                         '(rad/s); required with --profile')
+    parser.add_argument('--until', type=float, metavar='SECONDS',
+                        help='end play at this sim time if the profile lasts longer (a run '
+                        'shorter than the profile: the rig passes its --duration)')
     options = parser.parse_args(argv)
     try:
         if options.scenario:
             if options.topic not in (None, 'brake_torque'):
                 parser.error('a scenario plays brake_torque')
-            return scenario_profile(options.scenario)
-        if options.topic is None:
-            parser.error('--profile needs --topic brake_torque or --topic omega_cmd')
-        return load_profile(options.profile, options.topic)
+            profile = scenario_profile(options.scenario)
+        else:
+            if options.topic is None:
+                parser.error('--profile needs --topic brake_torque or --topic omega_cmd')
+            profile = load_profile(options.profile, options.topic)
+        return profile if options.until is None else played_until(profile, options.until)
     except ValueError as error:
         parser.error(str(error))
 

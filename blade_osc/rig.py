@@ -87,7 +87,9 @@ def node_commands(args) -> dict[str, list[str]]:
     if not args.no_player:
         source = (['--profile', args.profile, '--topic', args.topic] if args.profile
                   else ['--scenario', args.scenario])
-        commands['player'] = [python, '-m', 'blade_osc.player_node', *source]
+        # A run shorter than the profile ends its play too (0: until Ctrl-C).
+        until = ['--until', f'{args.duration!r}'] if args.duration > 0 else []
+        commands['player'] = [python, '-m', 'blade_osc.player_node', *source, *until]
     return commands
 
 

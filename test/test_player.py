@@ -3,6 +3,7 @@ line, and the `player` executable driving a real simulator in sim time."""
 from __future__ import annotations
 
 import importlib.util
+import math
 import re
 import subprocess
 import sys
@@ -87,12 +88,30 @@ def test_profile_checks():
     assert check_profile(Profile('omega_cmd', (0.0,), (50.0,), 5.0), LIMITS)
 
 
+def test_play_until_ends_a_longer_profile():
+    """--until (the rig's --duration): the points from then on dropped, the end
+    moved there; a profile that ends sooner is kept as it is."""
+    from blade_osc.player import played_until
+    steps = load_profile('omega_steps', 'omega_cmd')
+    cut = played_until(steps, 2.5)
+    assert cut.end == 2.5 and cut.times == tuple(t for t in steps.times if t < 2.5)
+    assert cut.values == steps.values[:len(cut.times)]
+    assert played_until(steps, steps.end + 1.0) == steps
+    scenario = scenario_profile('transient_iv')
+    assert played_until(scenario, 3.0) == Profile('brake_torque', (0.0,),
+                                                   scenario.values, 3.0)
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match='until'):
+            played_until(steps, bad)
+
+
 @needs_rclpy
 @pytest.mark.parametrize('args, message', [
     ([], 'one of the arguments --scenario --profile is required'),
     (['--profile', 'omega_steps'], '--profile needs --topic'),
     (['--scenario', 'transient_i', '--topic', 'omega_cmd'], 'a scenario plays brake_torque'),
     (['--profile', 'no_such_file', '--topic', 'omega_cmd'], 'no such file'),
+    (['--scenario', 'transient_i', '--until', '0'], 'until = 0.0 s: must be a finite time > 0'),
 ])
 def test_command_line_errors(args, message, capsys):
     from blade_osc.player_node import parse_args

@@ -247,3 +247,14 @@ def test_start_when_connected_sends_the_unpause_again_when_its_reply_is_lost(
         if server is not None:
             server.join(timeout=5)
         context.try_shutdown()
+
+
+def test_the_player_ends_with_a_shorter_run():
+    """With --duration below the scenario's the player gets --until it: it ends
+    its play there ("done", exit 0) instead of being interrupted by the rig's
+    stop and saying so in a run that went well; --duration 0 plays it all."""
+    from blade_osc.rig import node_commands, parse_args
+    player = node_commands(parse_args(['--duration', '3', '--no-record']))['player']
+    assert player[-2:] == ['--until', '3.0']
+    player = node_commands(parse_args(['--duration', '0', '--no-record']))['player']
+    assert '--until' not in player
