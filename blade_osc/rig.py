@@ -104,11 +104,12 @@ def expected_subscribers(names) -> dict[str, int]:
 class Watcher:
     """Subscribes to what the rig publishes and keeps what the summary needs."""
 
-    def __init__(self, node):
+    def __init__(self, node, no_monitor: bool = False):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
+        self.no_monitor = no_monitor  # the rig runs without one
         self.t = math.nan  # the latest joint_states stamp, s
         self.shown_t = self.x = self.omega = self.r_y = math.nan  # of the status line
         # The latest samples of each stream by stamp, so that the status line
@@ -173,14 +174,18 @@ class Watcher:
                 self.t_end_stop = self.sim_values.get('t_end_stop', self.t_end_stop)
 
     def monitor_level(self) -> str:
+        """The worst level of the monitor's statuses that have judged data
+        ('waiting' before any has: their STALE then is start-up, as for the
+        summary's worst level)."""
         levels = [level for name, level in self.levels.items()
-                  if name.startswith('blade_monitor')]
+                  if name.startswith('blade_monitor') and name in self.live_statuses]
         return LEVEL_NAMES.get(max(levels), '?') if levels else 'waiting'
 
     def status_line(self) -> str:
         """The latest instant both streams have reached: t, x, R_y, omega."""
+        monitor = 'none' if self.no_monitor else self.monitor_level()
         return (f't = {self.shown_t:7.3f} s   x = {self.x:+.4f} m   R_y = {self.r_y:+8.3f} N   '
-                f'omega = {self.omega:6.3f} rad/s   monitor: {self.monitor_level()}')
+                f'omega = {self.omega:6.3f} rad/s   monitor: {monitor}')
 
 
 def writers_matched(sim_values: dict, subscribers: dict) -> bool:
@@ -318,7 +323,7 @@ def main(argv=None) -> int:
         args.output.mkdir(parents=True)
     rclpy.init(args=['--ros-args'])
     node = rclpy.create_node('blade_rig_console')
-    watcher = Watcher(node)
+    watcher = Watcher(node, no_monitor=args.no_monitor)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     commands = node_commands(args)

@@ -152,6 +152,20 @@ def test_the_status_line_shows_x_and_r_y_of_one_instant():
     line = watcher.status_line()
     assert 't =   1.000 s' in line and 'x = +0.4551 m' in line and 'R_y =   -0.805 N' in line
     assert watcher.t == pytest.approx(1.01) and watcher.peak_r_y == 0.805
+    # The monitor's STALE before it has data is start-up: 'waiting' until a
+    # status has judged something, then its level (STALE included).
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    def monitor_says(level):
+        watcher._on_diagnostics(DiagnosticArray(status=[DiagnosticStatus(
+            name='blade_monitor: data freshness', level=bytes([level]))]))
+    monitor_says(3)
+    assert watcher.status_line().endswith('monitor: waiting')
+    monitor_says(0)
+    assert watcher.status_line().endswith('monitor: OK')
+    monitor_says(3)
+    assert watcher.status_line().endswith('monitor: STALE')
+    assert Watcher(NoNode(), no_monitor=True).status_line().endswith('monitor: none')
 
 
 def test_rig_refuses_an_existing_run_directory(tmp_path):
