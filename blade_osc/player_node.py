@@ -132,8 +132,9 @@ def parse_args(argv):
                         help='the command topic of --profile: brake_torque (N*m) or omega_cmd '
                         '(rad/s); required with --profile')
     parser.add_argument('--until', type=float, metavar='SECONDS',
-                        help='end play at this sim time if the profile lasts longer (a run '
-                        'shorter than the profile: the rig passes its --duration)')
+                        help='end play this long after its start (the first /clock sample) if '
+                        'the profile lasts longer: a run shorter than the profile (the rig '
+                        'passes its --duration)')
     options = parser.parse_args(argv)
     try:
         if options.scenario:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from .dds import use_loopback_profile
 from .safety import LEVEL_NAMES
-from .scenarios import config_dir, load_scenario, scenario_names
+from .scenarios import config_dir, load_scenario, read_ros_parameters, scenario_names
 
 DEFAULT_SCENARIO = 'transient_i'  # what config/rig.yaml holds
 UNPAUSE_RESEND_AFTER = 2.0  # s without a reply to ~/pause(false) before it is sent again
@@ -61,6 +61,10 @@ def parse_args(argv):
         args.duration = load_scenario(args.scenario).duration
     if args.duration < 0 or not math.isfinite(args.duration):
         parser.error(f'--duration {args.duration}: must be a finite number >= 0 s')
+    # On the sim's step grid, where it ends (a whole number of steps): the
+    # console and the player then see that time itself (2.5554 s ends at 2.555).
+    rate = read_ros_parameters(config_dir() / 'rig.yaml')['integration_rate']
+    args.duration = round(args.duration * rate) / rate
     if not (math.isfinite(args.real_time_factor) and 0.01 <= args.real_time_factor <= 1000):
         parser.error(f'--real-time-factor {args.real_time_factor}: must be in [0.01, 1000]')
     if args.output is None:
@@ -142,14 +146,26 @@ class Watcher:
         self._keep(self._r_y_at, msg.header.stamp, msg.wrench.force.y)
 
     def _keep(self, samples: dict, stamp, value) -> None:
-        samples[(stamp.sec, stamp.nanosec)] = value
+        key = stamp.sec * 1_000_000_000 + stamp.nanosec
+        if samples and key < max(samples):
+            # Sim time went back (the sim's ~/reset): the run starts afresh.
+            self._joints_at.clear()
+            self._r_y_at.clear()
+        samples[key] = value
         if len(samples) > 100:
             del samples[min(samples)]
+        if not self._joints_at:
+            return
+        latest = max(self._joints_at)
         both = self._joints_at.keys() & self._r_y_at.keys()
-        if both:
-            latest = max(both)
-            (self.shown_t, self.x, self.omega), self.r_y = (self._joints_at[latest],
-                                                            self._r_y_at[latest])
+        common = max(both) if both else None
+        # The latest instant with both; if reaction_wrench lags by more than
+        # 0.1 s of sim time (lost, or stopped), the latest state without it.
+        if common is not None and latest - common <= 100_000_000:
+            (self.shown_t, self.x, self.omega), self.r_y = (self._joints_at[common],
+                                                            self._r_y_at[common])
+        else:
+            (self.shown_t, self.x, self.omega), self.r_y = self._joints_at[latest], math.nan
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
@@ -375,7 +391,7 @@ def main(argv=None) -> int:
     # after it (a log), unless that already showed it.
     final = watcher.status_line()
     if interactive:
-        print(f'\r{final}')
+        print(f'\r{final}\x1b[K')  # (erase what a longer live line left)
     elif final != last_line:
         print(final)
     t_exit = watcher.t_end_stop or 'none (the bead stayed on the rod)'

@@ -688,11 +688,18 @@ class SimRig(Entities):
         emulator = self.emulator
         hits = emulator.end_stop_hits if hits is None else hits
         if self._hits_published is not None and hits > self._hits_published:
+            # t_end_stop is since the last reset; None if that reset came
+            # before the impact's sample went out (the run halted with it).
+            first = ('' if emulator.t_end_stop is None else
+                     f', the first since the start or reset at t = {emulator.t_end_stop:.6f} s')
+            if emulator.halted:
+                now = 'held there until ~/reset (end_stop halt)'
+            elif emulator.limits.end_stop == 'bounce':
+                now = 'it rebounds or rests there (end_stop bounce)'
+            else:
+                now = 'released by a ~/reset since'
             self.get_logger().warning(
-                f'the bead hit the end stop: {hits} impact(s) in all, the first at t = '
-                f'{emulator.t_end_stop:.6f} s; '
-                + ('held there until ~/reset (end_stop halt)' if emulator.halted
-                   else 'it rebounds or rests there (end_stop bounce)'),
+                f'the bead hit the end stop: {hits} impact(s) since the sim started{first}; {now}',
                 throttle_duration_sec=1.0)
         self._hits_published = hits
         self.end_stop_hits_pub.publish(UInt32(data=hits))

@@ -152,6 +152,19 @@ def test_the_status_line_shows_x_and_r_y_of_one_instant():
     line = watcher.status_line()
     assert 't =   1.000 s' in line and 'x = +0.4551 m' in line and 'R_y =   -0.805 N' in line
     assert watcher.t == pytest.approx(1.01) and watcher.peak_r_y == 0.805
+    # reaction_wrench silent for more than 0.1 s of sim time: the latest state
+    # without it, not a line frozen at its last instant.
+    for k in range(102, 130):
+        watcher._on_joints(joints(k / 100, 0.3))
+    line = watcher.status_line()
+    assert 't =   1.290 s' in line and 'x = +0.3000 m' in line and 'R_y =     +nan N' in line
+    # A ~/reset sends sim time back: the new run shows at once (the dicts of
+    # the old one held newer stamps and froze the line).
+    for k in range(3):
+        watcher._on_joints(joints(k / 100, 0.01 * k))
+        watcher._on_wrench(wrench(k / 100, 0.1 * k))
+    line = watcher.status_line()
+    assert 't =   0.020 s' in line and 'x = +0.0200 m' in line and 'R_y =   +0.200 N' in line
     # The monitor's STALE before it has data is start-up: 'waiting' until a
     # status has judged something, then its level (STALE included).
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -272,3 +285,6 @@ def test_the_player_ends_with_a_shorter_run():
     assert player[-2:] == ['--until', '3.0']
     player = node_commands(parse_args(['--duration', '0', '--no-record']))['player']
     assert '--until' not in player
+    # Off the sim's 1 ms step grid: where the sim ends, or the player would never
+    # see its --until and the console its duration.
+    assert parse_args(['--duration', '2.5554', '--no-record']).duration == 2.555

@@ -1120,10 +1120,42 @@ def test_transient_iv_halts_on_the_end_stop_and_says_so(rig_iv, probe):
     first_warn = next(d for d in probe.diags_since(marks['diag']) if d.level == warn.level)
     assert first_warn.stamp == stopped[0].stamp, (first_warn.stamp, stopped[0].stamp)
     # And in the log, as a rig's operator would look first.
-    line = r'the bead hit the end stop: 1 impact\(s\) in all, the first at t = ([\d.]+) s; held'
+    line = (r'the bead hit the end stop: 1 impact\(s\) since the sim started, the first since '
+            r'the start or reset at t = ([\d.]+) s; held')
     rig.wait(lambda: re.search(line, rig.process.output()), 'the end-stop log line')
     assert abs(float(re.search(line, rig.process.output()).group(1)) - t_hit) < 1e-6
     probe.assert_all_finite()
+
+
+def test_the_end_stop_log_after_a_reset_that_cleared_its_time():
+    """A reset clears t_end_stop but not the count of impacts: an impact whose
+    sample never went out (the run halted in that period) is published, and
+    logged, with the reset's t = 0 sample. Its log line used to format the
+    cleared time and raise TypeError inside ~/reset."""
+    from blade_osc.emulator import Emulator
+    from blade_osc.sim_node import SimRig
+
+    class Recorder:
+        def __init__(self):
+            self.lines, self.published = [], []
+
+        def warning(self, text, **_):
+            self.lines.append(text)
+
+        def publish(self, message):
+            self.published.append(message.data)
+    recorder = Recorder()
+    rig = SimRig()
+    rig.emulator = Emulator(load_scenario('transient_iv').params, 1e-3)
+    rig.emulator.advance(2000)   # the impact at 1.125 s
+    assert rig.emulator.end_stop_hits == 1
+    rig.emulator.reset()
+    rig._hits_published, rig.end_stop_hits_pub = 0, recorder
+    rig.get_logger = lambda: recorder
+    rig._publish_end_stop_hits()
+    assert recorder.published == [1]
+    assert recorder.lines == ['the bead hit the end stop: 1 impact(s) since the sim started; '
+                              'released by a ~/reset since']
 
 
 # --------------------------------------------------------------------------
