@@ -41,8 +41,7 @@ from std_msgs.msg import Float64  # noqa: E402
 
 from .governor import NODE_NAME, GovernorConfig, choose_torque, parameter_defaults  # noqa: E402
 from .node_runtime import (ConfigError, MatchGate, declare_checked, run_node,  # noqa: E402
-                           tool_parameter_names)
-from .scenarios import config_dir, read_ros_parameters  # noqa: E402
+                           shared_parameter_names)
 
 
 class GovernorNode(Node):
@@ -53,8 +52,7 @@ class GovernorNode(Node):
         # keys (config/rig.yaml, a scenario file) are the other nodes', not typos.
         specs = {name: (default, description, bounds, True)
                  for name, (default, description, bounds) in parameter_defaults().items()}
-        declare_checked(self, specs, known_elsewhere=set(read_ros_parameters(
-            config_dir() / 'rig.yaml')) | tool_parameter_names())
+        declare_checked(self, specs, known_elsewhere=shared_parameter_names())
         values = {name: self.get_parameter(name).value for name in specs}
         try:
             self.config = GovernorConfig(

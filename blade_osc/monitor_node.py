@@ -65,7 +65,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 
 from .node_runtime import (  # noqa: E402
     ConfigError, Entities, Managed, declare_checked, rig_parameter_specs, run_node,
-    tool_parameter_names)
+    shared_parameter_names)
 from .params import ALL_FIELDS  # noqa: E402
 from .safety import OWN_PARAMETERS, MonitorConfig, RigState, SafetyMonitor  # noqa: E402
 from .scenarios import config_dir, read_ros_parameters  # noqa: E402
@@ -225,7 +225,7 @@ class MonitorSteps(Entities):
         self._names = list(specs)  # MonitorConfig's
         specs.update({name: (defaults.get(name, value), *rest)
                       for name, (value, *rest) in TOPIC_PARAMETERS.items()})
-        declare_checked(self, specs, known_elsewhere=set(defaults) | tool_parameter_names())
+        declare_checked(self, specs, known_elsewhere=shared_parameter_names())
 
     def _changed_config(self, changes) -> MonitorConfig:
         return self.core.config.replace(

@@ -59,6 +59,13 @@ def tool_parameter_names() -> set:
     return set(parameter_defaults()) | set(PARAMETERS)
 
 
+def shared_parameter_names() -> set:
+    """Keys a shared "/**" file may hold for the package's other nodes:
+    config/rig.yaml's and the tools'. Not typos, whichever node reads them."""
+    from .scenarios import config_dir, read_ros_parameters
+    return set(read_ros_parameters(config_dir() / 'rig.yaml')) | tool_parameter_names()
+
+
 def declare_checked(node, specs: dict, known_elsewhere: set = frozenset()) -> None:
     """Declare every parameter of specs {name: (default, description, bounds,
     read_only)}, refusing to start (ConfigError naming the key) on a

@@ -409,7 +409,6 @@ def main(argv=None) -> int:
             # After the stop the bead is held at L while the interlock brakes
             # (R_y = m omega' L): the model's peak is the one before.
             on_rod = f' ({peak_on_rod:.3f} N up to the end stop)'
-
     level = ('none (no monitor)' if args.no_monitor
              else LEVEL_NAMES.get(watcher.worst_level, '?'))
     print(f'summary: {run_label(args)}, sim time {sim_time:.3f} s, bead reached the end stop at '

@@ -67,7 +67,7 @@ from .emulator import END_STOPS, Emulator, Faults, Limits  # noqa: E402
 from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometry  # noqa: E402
 from .node_runtime import (  # noqa: E402
     ConfigError, Entities, Managed, WakeupThread, declare_checked, rig_parameter_specs,
-    run_node, tool_parameter_names, use_realtime_priority)
+    run_node, shared_parameter_names, use_realtime_priority)
 from .pacing import Pacer  # noqa: E402
 from .params import ALL_FIELDS, RigParams, starting_law_problem  # noqa: E402
 from .scenarios import config_dir, read_ros_parameters  # noqa: E402
@@ -434,7 +434,7 @@ class SimRig(Entities):
         specs.update({name: (defaults.get(name, value), description, bounds, read_only)
                       for name, (value, description, bounds, read_only)
                       in SIM_PARAMETERS.items()})
-        declare_checked(self, specs, known_elsewhere=set(defaults) | tool_parameter_names())
+        declare_checked(self, specs, known_elsewhere=shared_parameter_names())
 
     def _value(self, name: str):
         return self.get_parameter(name).value
@@ -884,8 +884,10 @@ class SimRig(Entities):
         if self.faults.active() != 'none':
             status.message += f' (fault injection: {self.faults.active()})'
         now = time.monotonic_ns()
+        # Behind the schedule only while it runs: paused, halted or inactive
+        # there is none (it restarts from the current step).
         running = self.active and not self.paused and not self.halt_reason
-        lag = max(0.0, self.pacer.lag(now, emulator.step_count))
+        lag = max(0.0, self.pacer.lag(now, emulator.step_count)) if running else 0.0
 
         def ms(histogram, q):
             duration = histogram.percentile(q)
@@ -904,9 +906,7 @@ class SimRig(Entities):
                   'wakeup_work_p50_ms': ms(work, 50),
                   'wakeup_work_p99_ms': ms(work, 99),
                   'wakeup_work_max_ms': f'{work.max_ns * 1e-6:.3f}',
-                  # Behind the schedule only while it runs: paused, halted or
-                  # inactive there is none (it restarts from the current step).
-                  'lag_s': f'{lag if running else 0.0:.6f}',
+                  'lag_s': f'{lag:.6f}',
                   'real_time_factor': f'{self.pacer.real_time_factor:g}',
                   'scheduling': self.scheduling,
                   'stream_depth': str(self.stream_depth),
