@@ -4,6 +4,11 @@ Starts the simulator and the safety monitor on config/rig.yaml. Arguments:
   scenario:=transient_iv   also load config/scenarios/<scenario>.yaml
   use_loopback:=false      leave DDS to the environment instead of the
                            package's loopback-only profile
+  robot_state_publisher:=true
+                           also start robot_state_publisher on
+                           urdf/blade_rig.urdf, for TF and RViz's RobotModel
+                           (off by default: the sim's rig_markers need no
+                           other package)
 """
 import os
 
@@ -17,8 +22,9 @@ PACKAGE = 'blade_osc'
 NODES = (('sim', 'blade_sim'), ('monitor', 'blade_monitor'))
 
 
-def node_actions(share: str, scenario: str = '', use_loopback: bool = True):
-    """The two Node actions; split out so a test can check them without launch_ros."""
+def node_actions(share: str, scenario: str = '', use_loopback: bool = True,
+                 robot_state_publisher: bool = False):
+    """The Node actions' arguments; split out so a test can check them without launch_ros."""
     parameters = [os.path.join(share, 'config', 'rig.yaml')]
     if scenario:
         parameters.append(os.path.join(share, 'config', 'scenarios', f'{scenario}.yaml'))
@@ -34,16 +40,29 @@ def node_actions(share: str, scenario: str = '', use_loopback: bool = True):
                        'BLADE_OSC_DDS': 'loopback'}  # over a shell's 'network'
     else:
         environment = {'BLADE_OSC_DDS': 'network'}
-    return [dict(package=PACKAGE, executable=executable, name=name, parameters=parameters,
-                 additional_env=environment, output='screen')
-            for executable, name in NODES]
+    actions = [dict(package=PACKAGE, executable=executable, name=name, parameters=parameters,
+                    additional_env=environment, output='screen')
+               for executable, name in NODES]
+    if robot_state_publisher:
+        # The URDF's joints are the sim's joint_states names; its dimensions are the
+        # structural defaults (read-only parameters, so a scenario cannot change them).
+        # joint_states are stamped in sim time, so its TF must be too.
+        with open(os.path.join(share, 'urdf', 'blade_rig.urdf')) as urdf:
+            description = urdf.read()
+        actions.append(dict(package='robot_state_publisher', executable='robot_state_publisher',
+                            name='robot_state_publisher',
+                            parameters=[{'robot_description': description,
+                                         'use_sim_time': True}],
+                            additional_env=environment, output='screen'))
+    return actions
 
 
 def _launch_nodes(context):
     share = get_package_share_directory(PACKAGE)
     scenario = LaunchConfiguration('scenario').perform(context)
     use_loopback = LaunchConfiguration('use_loopback').perform(context).lower() == 'true'
-    return [Node(**action) for action in node_actions(share, scenario, use_loopback)]
+    with_rsp = LaunchConfiguration('robot_state_publisher').perform(context).lower() == 'true'
+    return [Node(**action) for action in node_actions(share, scenario, use_loopback, with_rsp)]
 
 
 def generate_launch_description():
@@ -52,5 +71,7 @@ def generate_launch_description():
                               description='config/scenarios/<scenario>.yaml on top of rig.yaml'),
         DeclareLaunchArgument('use_loopback', default_value='true',
                               description='keep DDS on the loopback-only profile'),
+        DeclareLaunchArgument('robot_state_publisher', default_value='false',
+                              description='also start robot_state_publisher on the URDF'),
         OpaqueFunction(function=_launch_nodes),
     ])

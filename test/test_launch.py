@@ -1,7 +1,8 @@
-"""launch/rig.launch.py: the two nodes it describes, with and without launch_ros."""
+"""launch/rig.launch.py: the nodes it describes, with and without launch_ros."""
 import importlib.util
 import sys
 import types
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
@@ -57,6 +58,26 @@ def test_launch_file_describes_sim_and_monitor(monkeypatch):
     assert all(len(a['parameters']) == 1 for a in module.node_actions(share))
 
 
+def test_launch_file_robot_state_publisher_gets_the_urdf_of_the_sims_joints(monkeypatch):
+    from blade_osc.sim_node import JOINT_NAMES
+    module = load_launch_module(monkeypatch)
+    share = str(config_dir().parent)
+    assert len(module.node_actions(share)) == 2  # off by default
+    *rig, rsp = module.node_actions(share, scenario='transient_iv', robot_state_publisher=True)
+    assert rig == module.node_actions(share, scenario='transient_iv')
+    assert (rsp['package'], rsp['executable']) == ('robot_state_publisher',
+                                                   'robot_state_publisher')
+    assert rsp['additional_env'] == rig[0]['additional_env']  # the same DDS profile
+    (parameters,) = rsp['parameters']
+    assert parameters['use_sim_time'] is True  # joint_states carry sim time
+    robot = ET.fromstring(parameters['robot_description'])
+    movable = {joint.get('name') for joint in robot.iter('joint')
+               if joint.get('type') != 'fixed'}
+    assert movable == set(JOINT_NAMES)
+    setup = SETUP_PY.read_text()
+    assert "'/urdf', glob('urdf/*.urdf')" in setup  # installed where the launch file reads it
+
+
 def test_launch_description_with_launch_ros():
     try:
         import launch  # noqa: F401
@@ -69,4 +90,4 @@ def test_launch_description_with_launch_ros():
     spec.loader.exec_module(module)
     description = module.generate_launch_description()
     names = [getattr(entity, 'name', None) for entity in description.entities]
-    assert 'scenario' in names and 'use_loopback' in names
+    assert {'scenario', 'use_loopback', 'robot_state_publisher'} <= set(names)
