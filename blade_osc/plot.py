@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -126,6 +127,30 @@ def bag_curves(path: Path | str) -> list[Curve]:
         t, r_y = (np.array(column) for column in zip(*wrenches))
         curves.append(Curve('R_y', 'bag', label, t, r_y))
     return curves
+
+
+# How far a bag's x may stray from the closed form of the scenario it is drawn with before
+# plot says so: the sim's RK4 at 1 kHz is within 1e-6 m of it, and a command that takes
+# effect a wake-up late moves x by ~1e-4 m; another scenario's run is off by 0.1 m or more.
+BAG_MISMATCH = 0.01  # m
+
+
+def bag_mismatch(curves: list[Curve], half_length: float) -> tuple[float, float] | None:
+    """(max |x_bag - x_closed_form|, its time) over the closed form's markers up to the bag's
+    first |x| >= L (an end stop, which the closed form's infinite rod does not have); None
+    without both curves or a common span."""
+    recorded = next((c for c in curves if c.panel == 'x' and c.source == 'bag'), None)
+    model = next((c for c in curves if c.panel == 'x' and c.source == 'closed_form'), None)
+    if recorded is None or model is None or recorded.t.size < 2:
+        return None
+    at_stop = np.flatnonzero(np.abs(recorded.y) >= half_length)
+    t_end = recorded.t[at_stop[0]] if at_stop.size else recorded.t[-1]
+    inside = (model.t >= recorded.t[0]) & (model.t <= t_end)
+    if not inside.any():
+        return None
+    gap = np.abs(np.interp(model.t[inside], recorded.t, recorded.y) - model.y[inside])
+    worst = int(np.argmax(gap))
+    return float(gap[worst]), float(model.t[inside][worst])
 
 
 def limit_curves(curves: list[Curve], half_length: float, ry_limit: float) -> list[Curve]:
@@ -240,6 +265,14 @@ def main(argv=None):
                             options.half_length)
     except (ValueError, FileNotFoundError) as error:
         parser.error(str(error))
+    if options.bag is not None and options.scenario is not None:
+        length = options.half_length or load_scenario(options.scenario).params.half_length
+        mismatch = bag_mismatch(curves, length)
+        if mismatch is not None and mismatch[0] > BAG_MISMATCH:
+            print(f'plot: warning: the bag\'s x is {mismatch[0]:.3g} m from the closed form of '
+                  f'{options.scenario} at t = {mismatch[1]:.3f} s (more than {BAG_MISMATCH:g} '
+                  'm): a run of another scenario or rig, or one that a command or the '
+                  'interlock changed', file=sys.stderr)
     write_png(fig, options.output)
     print(f'plot: wrote {options.output} ({sum(c.source != "limit" for c in curves)} curves)')
 

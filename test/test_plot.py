@@ -165,6 +165,35 @@ def test_bag_with_the_scenario_closed_form(bag):
     assert np.max(np.abs(marker.y - np.interp(marker.t, trajectory.t, trajectory.x))) < 1e-5
 
 
+def test_a_bag_drawn_with_another_scenario_is_warned_about(bag, tmp_path, capsys):
+    """The closed form of the wrong scenario over a bag drew without a word."""
+    path, _ = bag
+    _, curves = plot.build(str(path), 'transient_i')
+    gap, _ = plot.bag_mismatch(curves, 1.0)
+    assert gap < 1e-5  # its own scenario: the sim's RK4 against the closed form
+    plot.main([str(path), '--scenario', 'transient_i', '-o', str(tmp_path / 'own.png')])
+    assert 'warning' not in capsys.readouterr().err
+    _, curves = plot.build(str(path), 'transient_iii')
+    gap, when = plot.bag_mismatch(curves, 1.0)
+    assert gap > 10 * plot.BAG_MISMATCH and 0.0 < when <= 3.0
+    plot.main([str(path), '--scenario', 'transient_iii', '-o', str(tmp_path / 'other.png')])
+    err = capsys.readouterr().err
+    assert f"the bag's x is {gap:.3g} m from the closed form of transient_iii" in err
+    assert (tmp_path / 'other.png').is_file()  # a warning: the figure is still drawn
+
+
+def test_bag_mismatch_stops_at_the_bags_end_stop():
+    """After |x| reaches L the rig is on its end stop, the closed form on an infinite rod."""
+    t = np.linspace(0.0, 2.0, 201)
+    held = np.minimum(t, 1.0)  # at the stop L = 1 from t = 1 s on
+    curves = [plot.Curve('x', 'bag', 'run', t, held),
+              plot.Curve('x', 'closed_form', 'model', t[::10], t[::10])]
+    assert plot.bag_mismatch(curves, 1.0) == (0.0, 0.0)
+    gap, when = plot.bag_mismatch(curves, 1.5)  # with L = 1.5 the hold is a real difference
+    assert gap == pytest.approx(1.0) and when == pytest.approx(2.0)
+    assert plot.bag_mismatch(curves[:1], 1.0) is None
+
+
 def test_command_line(bag, tmp_path, capsys):
     path, _ = bag
     out = tmp_path / 'bag.png'
