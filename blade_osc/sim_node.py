@@ -684,7 +684,8 @@ class SimRig(Entities):
 
     def _publish_end_stop_hits(self, hits: int | None = None) -> None:
         """Publish `hits` (a sample's count), or else the emulator's count now;
-        log a rise (at most once a second: a bouncing bead hits many times)."""
+        log a rise: each halt (one per ~/reset at most), a bounce at most once a second
+        (a bouncing bead hits many times)."""
         emulator = self.emulator
         hits = emulator.end_stop_hits if hits is None else hits
         if self._hits_published is not None and hits > self._hits_published:
@@ -692,15 +693,17 @@ class SimRig(Entities):
             # before the impact's sample went out (the run halted with it).
             first = ('' if emulator.t_end_stop is None else
                      f', the first since the start or reset at t = {emulator.t_end_stop:.6f} s')
+            said = f'the bead hit the end stop: {hits} impact(s) since the sim started{first}; '
+            # rclpy throttles per call site: a halt is never hidden behind a bounce's line.
             if emulator.halted:
-                now = 'held there until ~/reset (end_stop halt)'
+                self.get_logger().warning(said + 'held there until ~/reset (end_stop halt)')
             elif emulator.limits.end_stop == 'bounce':
-                now = 'it rebounds or rests there (end_stop bounce)'
+                self.get_logger().warning(
+                    said + 'it rebounds or rests there (end_stop bounce)',
+                    throttle_duration_sec=1.0)
             else:
-                now = 'released by a ~/reset since'
-            self.get_logger().warning(
-                f'the bead hit the end stop: {hits} impact(s) since the sim started{first}; {now}',
-                throttle_duration_sec=1.0)
+                self.get_logger().warning(said + 'released by a ~/reset since',
+                                          throttle_duration_sec=1.0)
         self._hits_published = hits
         self.end_stop_hits_pub.publish(UInt32(data=hits))
 

@@ -1158,6 +1158,45 @@ def test_the_end_stop_log_after_a_reset_that_cleared_its_time():
                               'released by a ~/reset since']
 
 
+END_STOP_LOG_SCRIPT = """
+from blade_osc.emulator import Emulator
+from blade_osc.scenarios import load_scenario
+from blade_osc.sim_node import SimRig
+import rclpy.logging
+
+class Ignore:
+    def publish(self, message):
+        pass
+rig = SimRig()
+rig.emulator = Emulator(load_scenario('transient_iv').params, 1e-3)
+logger = rclpy.logging.get_logger('blade_sim')
+rig.get_logger = lambda: logger
+rig._hits_published, rig.end_stop_hits_pub = 0, Ignore()
+rig.emulator.limits.end_stop = 'bounce'
+rig.emulator.advance(1200)   # the first impact at 1.125 s, rebounding
+rig._publish_end_stop_hits()
+rig.emulator.reset()
+rig.emulator.limits.end_stop = 'halt'
+rig.emulator.advance(1200)   # the same impact, now halting: within 1 s of wall time
+assert rig.emulator.halted
+rig._publish_end_stop_hits()
+"""
+
+
+def test_a_halt_is_logged_even_within_a_second_of_a_bounce_line():
+    """The end-stop log was throttled to one line a second at one call site, so a
+    halt right after a logged bounce (a reset, end_stop switched to halt) went
+    unsaid. In a subprocess: rclpy's throttle state is per process."""
+    result = subprocess.run([sys.executable, '-c', END_STOP_LOG_SCRIPT], capture_output=True,
+                            text=True, timeout=60, cwd=REPO)
+    assert result.returncode == 0, result.stderr
+    lines = [line for line in (result.stdout + result.stderr).splitlines()
+             if 'hit the end stop' in line]
+    assert len(lines) == 2, lines
+    assert lines[0].endswith('it rebounds or rests there (end_stop bounce)')
+    assert lines[1].endswith('held there until ~/reset (end_stop halt)')
+
+
 # --------------------------------------------------------------------------
 # 5. Real time, the params file and remapping.
 
