@@ -121,6 +121,9 @@ class Watcher:
         self._joints_at, self._r_y_at = {}, {}
         self.peak_r_y = 0.0
         self.peak_x = 0.0
+        # (t, |R_y|) at each new high since the start or a reset, for the peak up
+        # to the end stop once the sim says when that was (its diagnostics come later).
+        self._r_y_highs = []
         self.levels = {}  # status name -> level
         self.worst_level = 0
         self.live_statuses = set()  # statuses that have reported anything but STALE
@@ -142,8 +145,18 @@ class Watcher:
         self._keep(self._joints_at, msg.header.stamp, (self.t, msg.position[1], msg.velocity[0]))
 
     def _on_wrench(self, msg):
-        self.peak_r_y = max(self.peak_r_y, abs(msg.wrench.force.y))
+        r_y = abs(msg.wrench.force.y)
+        self.peak_r_y = max(self.peak_r_y, r_y)
+        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        if self._r_y_highs and t < self._r_y_highs[-1][0]:
+            self._r_y_highs.clear()  # sim time went back: a ~/reset
+        if not self._r_y_highs or r_y > self._r_y_highs[-1][1]:
+            self._r_y_highs.append((t, r_y))
         self._keep(self._r_y_at, msg.header.stamp, msg.wrench.force.y)
+
+    def peak_r_y_until(self, t_end: float) -> float:
+        """The peak |R_y| of the samples seen up to t_end since the start or reset."""
+        return max((r_y for t, r_y in self._r_y_highs if t <= t_end), default=0.0)
 
     def _keep(self, samples: dict, stamp, value) -> None:
         key = stamp.sec * 1_000_000_000 + stamp.nanosec
@@ -399,16 +412,17 @@ def main(argv=None) -> int:
     # after a Ctrl-C more of them than the console saw (the sim runs on while the
     # recorder drains): the summary's time and peaks are then the bag's.
     sim_time, peak_x, peak_r_y = watcher.t, watcher.peak_x, watcher.peak_r_y
+    t_end_stop = float(watcher.t_end_stop) if watcher.t_end_stop else math.inf
+    peak_on_rod = watcher.peak_r_y_until(t_end_stop)
     on_rod = ''
     if not args.no_record:
-        peak_x, peak_r_y, recorded, peak_on_rod = bag_summary(
-            args.output / 'bag', float(watcher.t_end_stop) if watcher.t_end_stop else math.inf)
+        peak_x, peak_r_y, recorded, peak_on_rod = bag_summary(args.output / 'bag', t_end_stop)
         if math.isnan(sim_time) or recorded > sim_time:  # NaN: the console saw no sample
             sim_time = recorded
-        if watcher.t_end_stop:
-            # After the stop the bead is held at L while the interlock brakes
-            # (R_y = m omega' L): the model's peak is the one before.
-            on_rod = f' ({peak_on_rod:.3f} N up to the end stop)'
+    if watcher.t_end_stop:
+        # After the stop the bead is held at L while the interlock brakes
+        # (R_y = m omega' L): the model's peak is the one before.
+        on_rod = f' ({peak_on_rod:.3f} N up to the end stop)'
     level = ('none (no monitor)' if args.no_monitor
              else LEVEL_NAMES.get(watcher.worst_level, '?'))
     print(f'summary: {run_label(args)}, sim time {sim_time:.3f} s, bead reached the end stop at '

@@ -152,6 +152,9 @@ def test_the_status_line_shows_x_and_r_y_of_one_instant():
     line = watcher.status_line()
     assert 't =   1.000 s' in line and 'x = +0.4551 m' in line and 'R_y =   -0.805 N' in line
     assert watcher.t == pytest.approx(1.01) and watcher.peak_r_y == 0.805
+    # The peak up to an end stop, without a bag (--no-record): of the samples seen.
+    assert watcher.peak_r_y_until(0.995) == 0.746 and watcher.peak_r_y_until(1.0) == 0.805
+    assert watcher.peak_r_y_until(0.5) == 0.0
     # reaction_wrench silent for more than 0.1 s of sim time: the latest state
     # without it, not a line frozen at its last instant.
     for k in range(102, 130):
@@ -165,6 +168,7 @@ def test_the_status_line_shows_x_and_r_y_of_one_instant():
         watcher._on_wrench(wrench(k / 100, 0.1 * k))
     line = watcher.status_line()
     assert 't =   0.020 s' in line and 'x = +0.0200 m' in line and 'R_y =   +0.200 N' in line
+    assert watcher.peak_r_y_until(1.0) == 0.2  # the new run's: t_end_stop is since the reset
     # The monitor's STALE before it has data is start-up: 'waiting' until a
     # status has judged something, then its level (STALE included).
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
