@@ -145,7 +145,10 @@ class Emulator:
             self._interlock_brake()
         elif self.interlocked and not engaged:
             self.mode = 'torque'
+            # The watchdog counts from the release, even if it had fired before the
+            # interlock (its brake was then the interlock's, and is now a command).
             self.last_command_step = self.step_count
+            self.timed_out = False
         self.interlocked = engaged
 
     def _interlock_brake(self) -> None:
@@ -403,8 +406,9 @@ class Emulator:
 
 class Faults:
     """Sensor faults injected into what the simulator publishes, never into
-    the integrator's state: a frozen sensor (the last published values again,
-    with new stamps), a seeded fraction of dropped publications, and Gaussian
+    the integrator's state: a frozen sensor (the last values published while a
+    fault was on, or else those of the freeze's first publication, again with new
+    stamps), a seeded fraction of dropped publications, and Gaussian
     noise of one standard deviation on every published position, velocity
     (SI units: m, rad, m/s, rad/s) and reaction force (N).
 
@@ -419,11 +423,11 @@ class Faults:
         self.freeze = False
         self.drop_fraction = 0.0
         self.noise_std = 0.0
+        self._last = None  # what was published last, while a fault was on
         self.configure(freeze=freeze, drop_fraction=drop_fraction, noise_std=noise_std)
         self.reseed(seed)
         self.frozen_publications = 0
         self.dropped_publications = 0
-        self._last = None
 
     @staticmethod
     def problem(name: str, value) -> str | None:
@@ -443,6 +447,11 @@ class Faults:
             reason = self.problem(name, value)
             if reason:
                 raise ValueError(reason)
+        if changes.get('freeze') and self.active() == 'none':
+            # The simulator calls apply() only while a fault is on, so what apply() saw
+            # last may be from long ago (an earlier freeze): the freeze holds the values
+            # of its first publication instead.
+            self._last = None
         for name, value in changes.items():
             setattr(self, name, bool(value) if name == 'freeze' else float(value))
 

@@ -359,10 +359,10 @@ class SafetyMonitor:
         self.r_y: float | None = None
         self.received = dict.fromkeys(STREAMS)  # stream -> steady time of its last message
         self.first_received: float | None = None  # steady time of the first message of any stream
-        # Consecutive joint_states that repeat the previous state while the
-        # shaft turns: a frozen sensor (new stamps, old values). theta must
-        # move whenever omega != 0, so repeats then are no new data, and the
-        # stream is treated as silent since its last changing sample.
+        # Consecutive joint_states that repeat the previous state while something
+        # moves: a frozen sensor (new stamps, old values). theta, x or z must
+        # move whenever omega, x' or z' is not 0, so repeats then are no new data,
+        # and the stream is treated as silent since its last changing sample.
         self.frozen_samples = 0
         # joint_states the sim published and this monitor never got (from the
         # stamps' steps; a reader that falls behind loses the oldest): the
@@ -430,7 +430,10 @@ class SafetyMonitor:
             self.command_at = 0.0
             self.last_forecast = None
         advanced = previous is not None and state.t > previous.t
-        frozen = advanced and state.omega != 0.0 and state[1:] == previous[1:]
+        # With any speed not zero (shaft, bead or hub) a position must have moved: equal
+        # samples then are a frozen sensor. At rest they are the truth.
+        moving = state.omega != 0.0 or state.xdot != 0.0 or state.zdot != 0.0
+        frozen = advanced and moving and state[1:] == previous[1:]
         self.frozen_samples = self.frozen_samples + 1 if frozen else 0
         repeated = previous is not None and state.t == previous.t
         self.repeated_samples += repeated

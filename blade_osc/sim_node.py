@@ -619,8 +619,9 @@ class SimRig(Entities):
         self._refusals_since_log += 1
         counts = self.emulator.counters()
         if self.get_logger().warning(
-                f'{reason} ({self._refusals_since_log} refused since the last such message, '
-                f'{counts["commands_refused"] + counts["interlock_refused"]} in all)',
+                f'{reason} ({self._refusals_since_log} refused since the last such message; '
+                f'in all commands_refused {counts["commands_refused"]}, interlock_refused '
+                f'{counts["interlock_refused"]})',
                 throttle_duration_sec=1.0):
             self._refusals_since_log = 0  # logged: count afresh up to the next one
 

@@ -197,6 +197,25 @@ def test_the_interlock_brakes_refuses_every_other_command_and_survives_a_reset()
     assert em.omega()[1] == 0.5 and em.mode == 'torque'
 
 
+def test_a_timeout_before_the_interlock_is_rearmed_by_the_release():
+    """A command timeout that fired before the interlock left timed_out set through
+    it, so after the release the watchdog never ran again (README: the command
+    timeout counts from the release)."""
+    em = Emulator(RigParams(brake_torque=0.0, omega0=3.0), DT, Limits(max_brake_torque=4.0))
+    em.set_command_timeout(0.5)
+    em.advance(600)
+    assert (em.mode, em.timed_out, em.command_timeouts) == ('timeout', True, 1)
+    em.set_interlock(True)
+    em.advance(100)
+    em.set_interlock(False)
+    assert (em.mode, em.timed_out) == ('torque', False)
+    em.advance(490)   # 0.49 s after the release: not yet
+    assert (em.mode, em.command_timeouts) == ('torque', 1)
+    em.advance(20)
+    assert (em.mode, em.timed_out, em.command_timeouts) == ('timeout', True, 2)
+    assert em.timed_out_at == pytest.approx(0.7 + 0.5, abs=2 * DT)
+
+
 def test_couple_shaft_set_live_waits_for_the_reset():
     """README: couple_shaft applies at the next reset. Set live, the shaft is
     not coupled yet: same paper-model stepping and efforts as without it."""

@@ -91,9 +91,9 @@ def test_no_fault_publishes_the_truth():
 
 
 def test_freeze_repeats_the_last_published_values():
-    faults = Faults(seed=1)
+    faults = Faults(seed=1, noise_std=0.01)   # a fault on: the sim calls apply()
     first = faults.apply(TRUTH, EFFORTS)
-    faults.configure(freeze=True)
+    faults.configure(freeze=True, noise_std=0.0)
     assert faults.active() == 'freeze'
     for k in range(10):
         moved = tuple(v + k + 1 for v in TRUTH)
@@ -101,6 +101,21 @@ def test_freeze_repeats_the_last_published_values():
     assert faults.frozen_publications == 10
     faults.configure(freeze=False)
     assert faults.apply(TRUTH[::-1], EFFORTS) == (TRUTH[::-1], EFFORTS)
+
+
+def test_a_second_freeze_holds_the_values_of_its_own_moment():
+    """The sim calls apply() only while a fault is on, so a freeze turned on again
+    (after a reset, say) replayed the first freeze's values, from long before."""
+    faults = Faults()
+    faults.configure(freeze=True)
+    old = faults.apply(TRUTH, EFFORTS)
+    faults.configure(freeze=False)   # no fault on: the sim publishes without apply()
+    later = tuple(v + 5.0 for v in TRUTH)
+    faults.configure(freeze=True)
+    assert faults.apply(later, EFFORTS) == (later, EFFORTS) != old
+    assert faults.apply(TRUTH, EFFORTS) == (later, EFFORTS)   # frozen at that moment
+    faults.configure(freeze=True)    # already on: still frozen where it was
+    assert faults.apply(TRUTH, EFFORTS) == (later, EFFORTS)
 
 
 def test_drop_fraction_statistics_and_reproducibility():

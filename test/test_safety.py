@@ -762,6 +762,20 @@ def test_a_frozen_sensor_goes_stale_and_latches():
     assert monitor.reset_interlock(0.71)[0]
 
 
+@pytest.mark.parametrize('moving', [dict(xdot=-0.18), dict(zdot=-2.8)])
+def test_a_frozen_sensor_at_omega_zero_is_seen_while_the_bead_or_hub_moves(moving):
+    """Only omega != 0 counted: a sensor frozen after an interlock stop (omega 0, the
+    bead and hub still moving, so x or z must change) stayed 'fresh'."""
+    monitor = SafetyMonitor(MonitorConfig(stale_timeout=0.5))
+    state = RigState(0.0, 1.0, 0.1, 0.0, 0.0, 0.0, 0.0)._replace(**moving)
+    for k in range(71):
+        monitor.on_joint_state(0.01 * k, state._replace(t=0.01 * k))
+        monitor.on_reaction(0.01 * k, 0.0)
+    assert monitor.frozen_samples == 70
+    assessment = monitor.assess(0.70)
+    assert assessment.levels[2] == STALE and 'frozen samples' in assessment.statuses[2].message
+
+
 def test_a_stopped_shaft_repeating_its_state_is_not_frozen():
     """At omega = 0 with the bead at rest nothing moves: equal samples are true."""
     monitor = SafetyMonitor(MonitorConfig(stale_timeout=0.5))

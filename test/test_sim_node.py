@@ -778,8 +778,10 @@ def test_invalid_commands_are_refused_counted_and_change_nothing(rig, probe):
     time.sleep(1.1)
     rig.command_brake(math.nan)
     refused = before.count('commands_refused') + 11
-    line = rig.wait(lambda: re.findall(rf'\((\d+) refused since the last such message, '
-                                       rf'{refused} in all\)', rig.process.output()[log_from:]),
+    line = rig.wait(lambda: re.findall(rf'\((\d+) refused since the last such message; in '
+                                       rf'all commands_refused {refused}, interlock_refused '
+                                       rf'{before.count("interlock_refused")}\)',
+                                       rig.process.output()[log_from:]),
                     'the refusal log line')
     assert line == ['10'], line  # the ten of the burst: the first one logged, nine held back
 
