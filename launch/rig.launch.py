@@ -57,11 +57,23 @@ def node_actions(share: str, scenario: str = '', use_loopback: bool = True,
     return actions
 
 
+def boolean(name: str, text: str) -> bool:
+    """A launch argument's true/false (or 1/0), as launch's conditions read them; anything
+    else is an error, so a typo in use_loopback cannot open DDS to the network."""
+    value = text.strip().lower()
+    if value in ('true', '1'):
+        return True
+    if value in ('false', '0'):
+        return False
+    raise ValueError(f'{name}:={text!r}: must be true or false')
+
+
 def _launch_nodes(context):
     share = get_package_share_directory(PACKAGE)
     scenario = LaunchConfiguration('scenario').perform(context)
-    use_loopback = LaunchConfiguration('use_loopback').perform(context).lower() == 'true'
-    with_rsp = LaunchConfiguration('robot_state_publisher').perform(context).lower() == 'true'
+    use_loopback = boolean('use_loopback', LaunchConfiguration('use_loopback').perform(context))
+    with_rsp = boolean('robot_state_publisher',
+                       LaunchConfiguration('robot_state_publisher').perform(context))
     return [Node(**action) for action in node_actions(share, scenario, use_loopback, with_rsp)]
 
 

@@ -58,6 +58,37 @@ def test_launch_file_describes_sim_and_monitor(monkeypatch):
     assert all(len(a['parameters']) == 1 for a in module.node_actions(share))
 
 
+def test_launch_arguments_are_booleans_or_an_error(monkeypatch):
+    """use_loopback:=ture (or 1, yes) opened DDS to the network: only 'false' or '0'
+    leave the loopback profile, and a word that is neither is refused."""
+    module = load_launch_module(monkeypatch)
+    for text, value in (('true', True), ('True', True), ('1', True), ('false', False),
+                        (' FALSE ', False), ('0', False)):
+        assert module.boolean('use_loopback', text) is value
+    for text in ('ture', 'yes', '', 'off'):
+        with pytest.raises(ValueError, match='use_loopback'):
+            module.boolean('use_loopback', text)
+    # And the launch function reads its arguments so (launch's pieces stood in for).
+    share = str(config_dir().parent)
+    arguments = {'scenario': '', 'use_loopback': 'ture', 'robot_state_publisher': 'false'}
+
+    class Argument:
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return arguments[self.name]
+    monkeypatch.setattr(module, 'LaunchConfiguration', Argument)
+    monkeypatch.setattr(module, 'get_package_share_directory', lambda package: share)
+    monkeypatch.setattr(module, 'Node', lambda **action: action)
+    with pytest.raises(ValueError, match="use_loopback:='ture'"):
+        module._launch_nodes(None)
+    arguments.update(use_loopback='1', robot_state_publisher='TRUE')
+    actions = module._launch_nodes(None)
+    assert [a['executable'] for a in actions] == ['sim', 'monitor', 'robot_state_publisher']
+    assert all(a['additional_env']['BLADE_OSC_DDS'] == 'loopback' for a in actions)
+
+
 def test_launch_file_robot_state_publisher_gets_the_urdf_of_the_sims_joints(monkeypatch):
     from blade_osc.sim_node import JOINT_NAMES
     module = load_launch_module(monkeypatch)
