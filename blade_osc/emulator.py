@@ -84,6 +84,7 @@ class Emulator:
         self.last_command_step = 0  # the start's brake law counts as a command
         self.timed_out = False
         self.timed_out_at = None  # sim time of the last fall-back to the brake
+        self.timed_out_after = None  # the command_timeout that made it, s
         if self.interlocked:  # a reset is no way around the interlock
             self._interlock_brake()
 
@@ -236,6 +237,7 @@ class Emulator:
         self.mode, self.command = 'timeout', brake
         self.timed_out = True
         self.timed_out_at = self.t
+        self.timed_out_after = self.command_timeout
         self.command_timeouts += 1
 
     def set_max_angular_accel(self, value: float) -> None:

@@ -711,7 +711,7 @@ class SimRig(Entities):
     def _log_command_timeout(self) -> None:
         self._timeout_logged = self.emulator.command_timeouts
         self.get_logger().warning(
-            f'no valid command for command_timeout = {self.emulator.command_timeout:g} s: '
+            f'no valid command for command_timeout = {self.emulator.timed_out_after:g} s: '
             f'braking with max_brake_torque = {self.emulator.limits.max_brake_torque:g} N*m '
             f'from t = {self.emulator.timed_out_at:.6f} s until the next valid command '
             f'(timeout #{self._timeout_logged})')
@@ -870,7 +870,7 @@ class SimRig(Entities):
                               'omega commands refused')
         elif emulator.timed_out:
             status.message = (f'command timeout: braking with max_brake_torque since no valid '
-                              f'command came for {emulator.command_timeout:g} s')
+                              f'command came for {emulator.timed_out_after:g} s')
         else:
             status.message = 'paused' if self.paused else 'running'
         if self._monitor_lost and self.interlock_lease:

@@ -214,6 +214,9 @@ def test_a_timeout_before_the_interlock_is_rearmed_by_the_release():
     em.advance(20)
     assert (em.mode, em.timed_out, em.command_timeouts) == ('timeout', True, 2)
     assert em.timed_out_at == pytest.approx(0.7 + 0.5, abs=2 * DT)
+    # What the diagnostics and the log quote: the timeout that fired, not a later setting.
+    em.set_command_timeout(0.0)
+    assert (em.timed_out, em.timed_out_after) == (True, 0.5)
 
 
 def test_couple_shaft_set_live_waits_for_the_reset():
@@ -768,8 +771,8 @@ def test_advance_in_runs_equals_step_by_step(case):
                 em.set_params(new)
         assert _bits(fast.state) == _bits(reference.state)
         for field in ('step_count', 'end_stop_hits', 't_end_stop', 'latched_at', 'halted',
-                      'command_timeouts', 'timed_out', 'timed_out_at', 'last_command_step',
-                      'mode', 'command', 'failure'):
+                      'command_timeouts', 'timed_out', 'timed_out_at', 'timed_out_after',
+                      'last_command_step', 'mode', 'command', 'failure'):
             assert getattr(fast, field) == getattr(reference, field), field
         reached |= {'hit'} if fast.end_stop_hits else set()
         reached |= {'held'} if fast.latched_at else set()

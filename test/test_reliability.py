@@ -202,6 +202,13 @@ def test_command_timeout_and_fault_injection_as_published(probe, processes, tmp_
     assert (values['command_timeouts'], values['mode'], values['faults']) == \
         ('1', 'timeout', 'drop 0.25'), values
     assert 'no valid command for command_timeout = 0.3 s' in sim.output()
+    # A later command_timeout changes the next timeout, not what this one says it was.
+    probe.set_parameters('blade_sim', command_timeout=2.0)
+    seen = len(probe.statuses(SIM_STATUS))
+    wait_until(lambda: len(probe.statuses(SIM_STATUS)) >= seen + 2, 'two more statuses', TIMEOUT,
+               processes.assert_alive)
+    message = probe.last_status(SIM_STATUS)[1]
+    assert 'no valid command came for 0.3 s' in message, message
 
     # -- noise: around the truth re-integrated here with the same code
     std = 0.01
