@@ -6,6 +6,7 @@ location for the impact.
 """
 import dataclasses
 import math
+import re
 import random
 
 import numpy as np
@@ -219,6 +220,40 @@ def test_a_timeout_before_the_interlock_is_rearmed_by_the_release():
     assert (em.timed_out, em.timed_out_after) == (True, 0.5)
 
 
+@pytest.mark.parametrize('changes, words', [
+    (dict(max_brake_torque=0.0), 'max_brake_torque = 0.0: must be a finite number > 0'),
+    (dict(max_omega=-1.0), 'max_omega = -1.0: must be'),
+    (dict(max_angular_accel=0.0), 'max_angular_accel = 0.0: must be'),
+    (dict(max_brake_torque=math.inf), 'max_brake_torque = inf'),
+    (dict(max_omega=math.nan), 'max_omega = nan'),
+    (dict(end_stop='stick'), "end_stop = 'stick'"),
+    (dict(restitution=1.5), 'restitution = 1.5: must be in [0, 1]'),
+    (dict(restitution=-0.1), 'restitution = -0.1'),
+])
+def test_limits_refuse_what_the_sims_parameters_would(changes, words):
+    """The core without ROS (scripts, simulate's users) gets the same ranges as the
+    sim's parameters: a restitution above 1 would make each bounce gain energy."""
+    with pytest.raises(ValueError, match=re.escape(words)):
+        Limits(**changes)
+    edge = {'max_brake_torque': 1e-9, 'restitution': 1.0}
+    assert Limits(**edge).restitution == 1.0 and Limits(restitution=0.0).restitution == 0.0
+
+
+def test_joint_efforts_are_the_forces_on_each_joint():
+    """bead_joint: axial force - k2 x - c x' (N); lift_joint: -k1 z (N); rotor_joint:
+    J_z omega' (N*m). Checked with every term non-zero and against a hand sum."""
+    p = RigParams(k1=7.0, k2=3.0, damping=0.4, axial_force=0.25, x0=0.3, v0=-0.8,
+                  shaft_inertia=2.0, brake_torque=0.5)
+    em = Emulator(p, DT)
+    em.reset()
+    em.integrator.state[3], em.integrator.state[4] = 0.02, 0.1   # the hub off its rest
+    _, x, xdot, z, _ = em.integrator.state[:5]
+    rotor, bead, lift = em.efforts()
+    assert rotor == pytest.approx(2.0 * -0.5 / 2.0)
+    assert bead == pytest.approx(0.25 - 3.0 * 0.3 - 0.4 * -0.8) and bead > 0.25 - 0.9
+    assert lift == pytest.approx(-7.0 * 0.02)
+
+
 def test_couple_shaft_set_live_waits_for_the_reset():
     """README: couple_shaft applies at the next reset. Set live, the shaft is
     not coupled yet: same paper-model stepping and efforts as without it."""
@@ -351,6 +386,17 @@ def test_bounce_rebounds_with_restitution(restitution):
         em.advance(1)
         assert abs(em.state[1]) <= p.half_length
     assert em.failure is None
+
+
+def test_t_end_stop_stays_the_first_impact_of_many():
+    """README: t_end_stop is the first impact since the start or reset. Transient IV
+    (centrifugal, outward) bounces on +L again and again."""
+    em = Emulator(scenario('transient_iv'), DT, Limits(end_stop='bounce', restitution=0.5))
+    while em.end_stop_hits == 0:
+        em.advance(1)
+    first = em.t_end_stop
+    em.advance(2000)
+    assert em.end_stop_hits >= 3 and em.t_end_stop == first
 
 
 def test_bounce_with_outward_push_never_passes_the_stop():
@@ -528,7 +574,30 @@ def test_pacer_follows_the_schedule():
     assert pacer.overruns == pacer.throttled == pacer.work_overruns == 0
     # a wake-up in the middle of a step only counts the whole steps
     assert pacer.steps_due(t0 + 1000 * MS + MS // 2, count) == 0
+    assert pacer.steps_due(t0 + 1000 * MS + 9 * MS // 10, count) == 0   # not rounded up
     assert pacer.steps_due(t0 + 1001 * MS, count) == 1
+    # Behind the schedule the lag is positive (the sim reports it as lag_s), ahead 0 or less.
+    assert pacer.lag(t0 + 1003 * MS, count) == pytest.approx(3e-3)
+    assert pacer.lag(t0 + 1000 * MS, count + 2) == pytest.approx(-2e-3)
+
+
+def test_pacer_throttles_only_beyond_max_catch_up():
+    pacer = Pacer(1e-3, 1.0, period=0.01, max_catch_up=50)
+    pacer.start(0, 0)
+    assert pacer.steps_due(50 * MS, 0) == 50 and pacer.throttled == 0   # exactly the cap
+    assert pacer.steps_due(51 * MS, 0) == 50 and pacer.throttled == 1
+
+
+def test_the_first_wakeup_of_every_schedule_is_not_judged():
+    """After a resume (start again) the first wake-up may come from a sleep begun
+    for the schedule before: neither overrun counts it, the second one is judged."""
+    pacer = Pacer(1e-3, 1.0, period=0.001, max_catch_up=100)
+    for anchor in (0, 10**9):
+        pacer.start(anchor, 0)
+        pacer.work_done(anchor, anchor + 5 * MS, 1, anchor - 5 * MS)   # late and long
+        assert (pacer.overruns, pacer.work_overruns) == (anchor // 10**9,) * 2
+        pacer.work_done(anchor + MS, anchor + 6 * MS, 1, anchor - 4 * MS)
+        assert (pacer.overruns, pacer.work_overruns) == (anchor // 10**9 + 1,) * 2
 
 
 def test_pacer_real_time_factor_scales_the_schedule():
@@ -676,7 +745,7 @@ def test_pacer_periodicity_statistics_in_10_us_bins():
     pacer.start(0, 0)
     assert pacer.periods.percentile(99) is None
     now = 0
-    periods = [1_000_000] * 97 + [1_004_999, 2_500_000, 7_000_000]  # ns
+    periods = [7_000_000] + [1_000_000] * 97 + [1_004_999, 2_500_000]  # ns, the longest first
     pacer.record_wakeup(now)  # the first wake-up has no period yet
     for period in periods:
         now += period
@@ -696,9 +765,9 @@ def test_pacer_periodicity_statistics_in_10_us_bins():
 def test_pacer_work_statistics_count_wakeups_with_steps_only():
     pacer = Pacer(1e-3, 1.0, period=0.001, max_catch_up=100)
     pacer.start(0, 0)
-    for k in range(99):
-        pacer.work_done(k * MS, k * MS + 150_000, 1, k * MS)  # 0.15 ms of work
     pacer.work_done(100 * MS, 100 * MS + 3 * MS, 3, 98 * MS)  # a catch-up of 3 steps in 3 ms
+    for k in range(99):   # (after the longest, so the maximum is not just the last)
+        pacer.work_done(k * MS, k * MS + 150_000, 1, k * MS)  # 0.15 ms of work
     pacer.work_done(200 * MS, 200 * MS + 50 * MS, 0, 200 * MS)  # nothing due: no work sample
     assert pacer.work.total == 100 and pacer.work_overruns == 0
     assert pacer.work.percentile(50) == pytest.approx(0.16e-3, abs=1e-12)

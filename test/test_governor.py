@@ -136,6 +136,37 @@ def test_law_puts_r_y_on_the_band_edge_or_saturates():
         pytest.approx(band)
 
 
+@pytest.mark.parametrize('direction, goal', [('down', 0.0), ('up', 6.0)])
+def test_the_chosen_torque_keeps_r_y_in_the_band_wherever_a_torque_can(direction, goal):
+    """Both senses of rotation, the bead moving in and out: wherever some torque in
+    [-max, max] puts |R_y| inside the band, the chosen one does (reaction_y is the
+    model it inverts); where none can, the chosen one is the least |R_y| there is."""
+    cfg = config(direction=direction, omega_goal=goal)
+    band = (1 - cfg.margin) * cfg.ry_target
+    torques = np.linspace(-MAX_TORQUE, MAX_TORQUE, 4001)
+    checked = 0
+    for omega in (-3.0, -1.0, 1.0, 3.0):
+        for x in (-0.6, 0.3, 0.8):
+            for xdot in (-1.0, -0.3, 0.4):
+                torque = choose_torque(cfg, omega, x, xdot)
+                assert -MAX_TORQUE <= torque <= MAX_TORQUE
+                r_y = abs(reaction_y(cfg, omega, x, xdot, torque))
+                possible = np.abs(reaction_y(cfg, omega, x, xdot, torques))
+                if possible.min() <= band:
+                    assert r_y <= band * (1 + 1e-12), (omega, x, xdot, torque, r_y)
+                    checked += 1
+                else:
+                    assert r_y <= possible.min() + 1e-9, (omega, x, xdot, torque, r_y)
+    assert checked >= 20
+
+
+def test_with_the_bead_on_the_shaft_axis_coriolis_alone_gets_the_full_torque():
+    """At x = 0 the torque cannot move R_y = 2 m omega x': beyond the band the
+    governor does what its direction asks, hardest (a brake down, a drive up)."""
+    assert choose_torque(config(), 3.0, 0.0, 1.0) == MAX_TORQUE
+    assert choose_torque(config(direction='up', omega_goal=5.0), 3.0, 0.0, 1.0) == -MAX_TORQUE
+
+
 def test_spin_up_drives_hardest_and_stops_at_the_goal():
     cfg = config(direction='up', omega_goal=3.5)
     torque = choose_torque(cfg, 3.0, 0.8, 0.0)
@@ -177,7 +208,7 @@ def test_a_spin_down_to_a_speed_holds_it():
 
 def test_config_is_validated():
     for changes in ({'margin': 1.0}, {'ry_target': 0.0}, {'direction': 'sideways'},
-                    {'omega_goal': -1.0}, {'max_torque': math.nan},
+                    {'omega_goal': -1.0}, {'omega_goal': math.nan}, {'max_torque': math.nan},
                     {'direction': 'up', 'omega_goal': 0.0}):  # done before it starts
         with pytest.raises(ValueError):
             config(**changes)

@@ -280,6 +280,29 @@ def test_brake_law_stops_at_zero_and_stays():
     assert max(errors.values()) <= 2e-10, errors  # over 15 s (measured: 1.2e-10, zdot)
 
 
+@pytest.mark.parametrize('law', [OmegaRamp(0.0, 3.0, -0.3, 0.0), OmegaRamp(0.5, 3.0, -3.7, 0.5),
+                                 OmegaRamp(0.0, 1.0, 2.0, 4.0), OmegaRamp(0.25, 3.0, 0.0),
+                                 OmegaRamp(0.0, 2.0, 1.5)])
+def test_the_array_forms_of_a_law_equal_at_at_every_time_the_stop_included(law):
+    """simulate() and the reactions use omega_array / omega_dot_array; the
+    integrator at(). At the stop instant itself both must say stopped (at 10 s
+    transient I's omega' would be -0.3 and R_y -3e-4 N instead of 0)."""
+    stop = law.t_stop if math.isfinite(law.t_stop) else 1.0
+    t = np.array(sorted({law.t_start, stop, np.nextafter(stop, -np.inf), stop + 1e-3,
+                         law.t_start + 0.1, stop + 5.0}))
+    omega, omega_dot = zip(*(law.at(value) for value in t))
+    assert np.array_equal(law.omega_array(t), np.array(omega, dtype=float))
+    assert np.array_equal(law.omega_dot_array(t), np.array(omega_dot, dtype=float))
+
+
+def test_a_setpoint_law_needs_a_positive_acceleration():
+    from blade_osc.omega_law import setpoint_law
+    for accel in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match='max_angular_accel must be > 0'):
+            setpoint_law(1.0, 2.0, accel)
+    assert setpoint_law(1.0, 2.0, 0.5).t_stop == 2.0
+
+
 def test_brake_from_negative_speed_stops_at_zero():
     law = torque_law(-2.0, 1.0, 0.5)  # brakes at 2 rad/s^2 towards 0 from below
     assert law.at(0.5) == (-1.0, 2.0)

@@ -72,6 +72,25 @@ def test_every_field_accepts_its_range(name):
         assert field_problem(name, value) is None
 
 
+def test_the_ranges_say_what_the_quantities_are():
+    """The tests above take their bounds from FIELDS, so a widened range would pass them:
+    here the physics the ranges must keep. Strictly positive: a mass, a hub stiffness, a
+    rod, an inertia (0 would divide); never negative: stiffness k2, damping, H, gravity,
+    the shaft's initial speed (the brake law's sense is that of omega0 >= 0), friction;
+    the rod's tilt short of vertical."""
+    for name in ('mass', 'k1', 'half_length', 'shaft_inertia'):
+        assert FIELDS[name].low > 0.0, name
+        with pytest.raises(ValueError):
+            RigParams(**{name: 0.0})
+    for name in ('k2', 'damping', 'shaft_height', 'gravity', 'omega0', 'friction_static',
+                 'friction_kinetic'):
+        assert ALL_FIELDS[name].low == 0.0, name
+        with pytest.raises(ValueError):
+            RigParams(**{name: -1e-9})
+    low, high = EXTENSION_FIELDS['incline'].low, EXTENSION_FIELDS['incline'].high
+    assert -math.pi / 2 <= low < 0.0 < high <= math.pi / 2
+
+
 def test_values_are_stored_as_plain_floats():
     p = RigParams(mass=2, k1=np.float64(3.0), k2=np.int64(4))
     for name in ('mass', 'k1', 'k2'):

@@ -115,6 +115,12 @@ def test_bad_configuration_refused_with_reason(changes, words):
         assert word in str(error.value)
 
 
+@pytest.mark.parametrize('rate, timeout', [(200.0, 0.01), (100.0, 0.02), (1.0, 2.0)])
+def test_a_stale_timeout_of_exactly_two_publish_periods_is_accepted(rate, timeout):
+    assert MonitorConfig().replace(publish_rate=rate, stale_timeout=timeout).stale_timeout == \
+        timeout
+
+
 def test_replace_routes_rig_fields_and_keeps_the_rest():
     config = MonitorConfig().replace(damping=0.5, ry_limit=8, interlock='none')
     assert config.rig.damping == 0.5 and config.rig.k2 == RigParams().k2
@@ -177,6 +183,20 @@ def test_forecast_horizon_and_a_state_already_at_the_limit():
     at_stop = start_state(IV)._replace(x=1.0, xdot=0.0)
     result = forecast(short, at_stop)
     assert (result.limit, result.time_to_limit, result.steps) == ('position', 0.0, 0)
+
+
+def test_a_horizon_off_the_step_grid_ends_at_the_horizon():
+    """The forecast steps 5 ms: a horizon between two steps covers a crossing up to
+    it (the last step is a whole one) and reports none beyond it."""
+    near = start_state(IV)._replace(x=0.99, xdot=1.0)   # at L after ~0.01 s
+    crossing = forecast(MonitorConfig(rig=IV, forecast_horizon=1.0), near).time_to_limit
+    assert 0.0095 < crossing < 0.0105
+    for horizon in (0.0072, crossing - 1e-4):
+        result = forecast(MonitorConfig(rig=IV, forecast_horizon=horizon), near)
+        assert result.limit is None, (horizon, result)
+    early = start_state(IV)._replace(x=0.998, xdot=1.0)   # at L after ~0.002 s
+    result = forecast(MonitorConfig(rig=IV, forecast_horizon=0.004), early)
+    assert result.limit == 'position' and 0.0015 < result.time_to_limit < 0.0025
 
 
 @settings(max_examples=25, deadline=None)
@@ -374,6 +394,7 @@ def test_position_error_latches_until_reset_and_reset_relatches_while_it_holds()
     assessment = monitor.assess(0.3)
     assert monitor.interlock.latched and not assessment.safe and assessment.levels[0] == OK
     assert monitor.reset_interlock(0.3) == (True, 'interlock released')  # ...until reset
+    assert monitor.interlock.reason is None  # no old reason in a released latch's status
     assert monitor.assess(0.3).safe and monitor.interlock.trips == 2  # the re-latch counts
     assert monitor.reset_interlock(0.3) == (True, 'interlock was not latched')
 
