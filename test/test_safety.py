@@ -635,6 +635,9 @@ def test_a_decided_monitor_takes_over_a_latch_that_outlasts_the_echo_window():
     lost = fed(SafetyMonitor(MonitorConfig()), 0.0)
     assert fed(lost, 5.0, x=0.2, t=5.0).reset_interlock(5.0) == (True, 'interlock was not latched')
     assert not lost.on_rig_interlock(True, now=30.0)
+    # The sim re-publishes its state (at every configure): a repeated true is the
+    # same latch, and the window still counts from its start.
+    assert not lost.on_rig_interlock(True, now=30.0 + ECHO_WINDOW / 4)
     assert not lost.take_over_rig_latch(30.0 + ECHO_WINDOW / 2) and not lost.interlock.latched
     assert lost.take_over_rig_latch(30.0 + ECHO_WINDOW) and lost.interlock.latched
     assert 'does not hold' in lost.interlock.reason
