@@ -1118,9 +1118,14 @@ def test_transient_iv_halts_on_the_end_stop_and_says_so(rig_iv, probe):
     rig.latest_diag(lambda d: float(d.values['sim_time']) >= 3.0, marks['diag'], 'sim time 3 s')
     assert {d.count('end_stop_hits') for d in probe.diags_since(marks['diag'])
             if d.level == WARN} == {1}
-    # Published on the level change, with the sample that first shows the bead there.
+    # Published on the level change, with the samples of the wake-up that found the
+    # bead there, not at the next 1 Hz report. It reports the state at the sim time it
+    # is sent at, the first sample's on the stop, or on a loaded machine another time
+    # after the impact (a late wake-up integrates its catch-up first, then sends its
+    # samples and the status together).
     first_warn = next(d for d in probe.diags_since(marks['diag']) if d.level == warn.level)
-    assert first_warn.stamp == stopped[0].stamp, (first_warn.stamp, stopped[0].stamp)
+    assert t_hit * 1e9 < first_warn.stamp < stopped[0].stamp + 10 ** 8, \
+        (first_warn.stamp, stopped[0].stamp)
     # And in the log, as a rig's operator would look first.
     line = (r'the bead hit the end stop: 1 impact\(s\) since the sim started, the first since '
             r'the start or reset at t = ([\d.]+) s; held')
