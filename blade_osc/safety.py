@@ -430,10 +430,14 @@ class SafetyMonitor:
             self.command_at = 0.0
             self.last_forecast = None
         advanced = previous is not None and state.t > previous.t
-        # With any speed not zero (shaft, bead or hub) a position must have moved: equal
-        # samples then are a frozen sensor. At rest they are the truth.
-        moving = state.omega != 0.0 or state.xdot != 0.0 or state.zdot != 0.0
-        frozen = advanced and moving and state[1:] == previous[1:]
+        # Where a speed moves its position by more than rounding over the interval
+        # (shaft, bead or hub), equal samples are a frozen sensor. At rest, or with a
+        # speed that has settled to a few ulps (a damped bead's x' ~ 1e-15 m/s, its x
+        # a floating-point fixed point), they are the truth.
+        frozen = advanced and state[1:] == previous[1:] and any(
+            abs(speed) * (state.t - previous.t) > 1e-12 * max(1.0, abs(position))
+            for position, speed in ((state.theta, state.omega), (state.x, state.xdot),
+                                    (state.z, state.zdot)))
         self.frozen_samples = self.frozen_samples + 1 if frozen else 0
         repeated = previous is not None and state.t == previous.t
         self.repeated_samples += repeated
@@ -721,7 +725,7 @@ class SafetyMonitor:
     def _stream_label(self, stream: str) -> str:
         if stream == 'joint_states' and self.frozen_samples:
             return (f'changing joint_states ({self.frozen_samples} frozen samples: the same '
-                    'state with new stamps while the shaft turns)')
+                    'state with new stamps while the rig moves)')
         return stream
 
     def _forecast_status(self) -> Status:

@@ -800,6 +800,33 @@ def test_a_frozen_sensor_at_omega_zero_is_seen_while_the_bead_or_hub_moves(movin
     assert assessment.levels[2] == STALE and 'frozen samples' in assessment.statuses[2].message
 
 
+@pytest.mark.parametrize('changes', [
+    dict(axial_force=0.8, damping=6.0, brake_torque=10.0, z0=-0.981, zdot0=0.0),
+    dict(incline=0.3, damping=3.0, brake_torque=10.0, z0=-0.981, zdot0=0.0),
+])
+def test_a_bead_settled_to_rounding_is_not_a_frozen_sensor(changes):
+    """A damped bead settles into a floating-point fixed point: x stops changing while
+    x' stays ~1e-15 m/s, for good. Counting any x' != 0 as motion latched a healthy
+    rig after ~13 s (a review's reproduction): the integrated rig, sampled at 100 Hz."""
+    params = RigParams(**changes)
+    emulator = Emulator(params, 1e-3)
+    monitor = SafetyMonitor(MonitorConfig(rig=params))
+    repeats = 0
+    previous = None
+    for k in range(3001):   # 30 s
+        if k:
+            emulator.advance(10)
+        theta, x, xdot, z, zdot = emulator.state
+        state = RigState(emulator.t, theta, x, xdot, z, zdot, emulator.omega()[0])
+        repeats += previous is not None and state[1:] == previous[1:]
+        previous = state
+        monitor.on_joint_state(0.01 * k, state)
+        monitor.on_reaction(0.01 * k, 0.0)
+        assert monitor.frozen_samples == 0, (k, state)
+    assert repeats > 500   # the case is there: the state really stands still (>= 7 s)
+    assert not monitor.interlock.latched
+
+
 def test_a_stopped_shaft_repeating_its_state_is_not_frozen():
     """At omega = 0 with the bead at rest nothing moves: equal samples are true."""
     monitor = SafetyMonitor(MonitorConfig(stale_timeout=0.5))
