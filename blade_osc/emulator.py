@@ -449,13 +449,14 @@ class Faults:
             reason = self.problem(name, value)
             if reason:
                 raise ValueError(reason)
-        if changes.get('freeze') and self.active() == 'none':
-            # The simulator calls apply() only while a fault is on, so what apply() saw
-            # last may be from long ago (an earlier freeze): the freeze holds the values
-            # of its first publication instead.
-            self._last = None
+        was_off = self.active() == 'none'
         for name, value in changes.items():
             setattr(self, name, bool(value) if name == 'freeze' else float(value))
+        if was_off and self.active() != 'none':
+            # The simulator calls apply() only while a fault is on, so what apply() saw
+            # last may be from long ago (an earlier fault): forget it, and a freeze holds
+            # the values of its first publication instead.
+            self._last = None
 
     def reseed(self, seed: int) -> None:
         import random

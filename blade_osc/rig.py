@@ -124,6 +124,7 @@ class Watcher:
         # (t, |R_y|) at each new high since the start or a reset, for the peak up
         # to the end stop once the sim says when that was (its diagnostics come later).
         self._r_y_highs = []
+        self._last_wrench_t = -math.inf
         self.levels = {}  # status name -> level
         self.worst_level = 0
         self.live_statuses = set()  # statuses that have reported anything but STALE
@@ -148,8 +149,9 @@ class Watcher:
         r_y = abs(msg.wrench.force.y)
         self.peak_r_y = max(self.peak_r_y, r_y)
         t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        if self._r_y_highs and t < self._r_y_highs[-1][0]:
+        if t < self._last_wrench_t:
             self._r_y_highs.clear()  # sim time went back: a ~/reset
+        self._last_wrench_t = t
         if not self._r_y_highs or r_y > self._r_y_highs[-1][1]:
             self._r_y_highs.append((t, r_y))
         self._keep(self._r_y_at, msg.header.stamp, msg.wrench.force.y)

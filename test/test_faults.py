@@ -116,6 +116,14 @@ def test_a_second_freeze_holds_the_values_of_its_own_moment():
     assert faults.apply(TRUTH, EFFORTS) == (later, EFFORTS)   # frozen at that moment
     faults.configure(freeze=True)    # already on: still frozen where it was
     assert faults.apply(TRUTH, EFFORTS) == (later, EFFORTS)
+    # Nor through another fault first: all off, then drops (which store nothing they
+    # drop), then a freeze: its own moment again.
+    faults.configure(freeze=False)
+    faults.configure(drop_fraction=1.0)
+    assert faults.apply(TRUTH, EFFORTS) is None
+    faults.configure(freeze=True, drop_fraction=0.0)
+    newest = tuple(v - 2.0 for v in TRUTH)
+    assert faults.apply(newest, EFFORTS) == (newest, EFFORTS)
 
 
 def test_drop_fraction_statistics_and_reproducibility():

@@ -169,6 +169,12 @@ def test_the_status_line_shows_x_and_r_y_of_one_instant():
     line = watcher.status_line()
     assert 't =   0.020 s' in line and 'x = +0.0200 m' in line and 'R_y =   +0.200 N' in line
     assert watcher.peak_r_y_until(1.0) == 0.2  # the new run's: t_end_stop is since the reset
+    # Also where the old run's peak was at t = 0, as |R_y| = 2 m omega0 v0 is on the
+    # default rig: a reset is sim time going back from the latest sample, not the peak.
+    for t, r_y in ((0.0, 6.0), (0.01, 0.5), (0.02, 1.0),   # a run peaking at its start
+                   (0.0, 0.0), (0.01, 0.5)):                   # reset: the next run
+        watcher._on_wrench(wrench(t, r_y))
+    assert watcher.peak_r_y_until(1.0) == 0.5
     # The monitor's STALE before it has data is start-up: 'waiting' until a
     # status has judged something, then its level (STALE included).
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
