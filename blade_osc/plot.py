@@ -130,21 +130,26 @@ def bag_curves(path: Path | str) -> list[Curve]:
 
 
 # How far a bag's x may stray from the closed form of the scenario it is drawn with before
-# plot says so: the sim's RK4 at 1 kHz is within 1e-6 m of it, and a command that takes
-# effect a wake-up late moves x by ~1e-4 m; another scenario's run is off by 0.1 m or more.
+# plot says so: the sim's RK4 at 1 kHz is within 1e-6 m of it, the bag's straight lines
+# between 100 Hz samples within ~2e-5 m, and a command that takes effect a wake-up late
+# moves x by ~1e-4 m; another scenario's run is off by 0.1 m or more.
 BAG_MISMATCH = 0.01  # m
 
 
 def bag_mismatch(curves: list[Curve], half_length: float) -> tuple[float, float] | None:
     """(max |x_bag - x_closed_form|, its time) over the closed form's markers up to the bag's
-    first |x| >= L (an end stop, which the closed form's infinite rod does not have); None
-    without both curves or a common span."""
+    last sample before its first |x| >= L (an end stop, which the closed form's infinite rod
+    does not have; between the two samples the bag's line cuts the corner); None without
+    both curves, a common span, or with sim time going back in the bag (a ~/reset)."""
     recorded = next((c for c in curves if c.panel == 'x' and c.source == 'bag'), None)
     model = next((c for c in curves if c.panel == 'x' and c.source == 'closed_form'), None)
-    if recorded is None or model is None or recorded.t.size < 2:
+    if (recorded is None or model is None or recorded.t.size < 2
+            or np.any(np.diff(recorded.t) < 0.0)):
         return None
     at_stop = np.flatnonzero(np.abs(recorded.y) >= half_length)
-    t_end = recorded.t[at_stop[0]] if at_stop.size else recorded.t[-1]
+    if at_stop.size and at_stop[0] == 0:
+        return None
+    t_end = recorded.t[at_stop[0] - 1] if at_stop.size else recorded.t[-1]
     inside = (model.t >= recorded.t[0]) & (model.t <= t_end)
     if not inside.any():
         return None

@@ -192,6 +192,22 @@ def test_bag_mismatch_stops_at_the_bags_end_stop():
     gap, when = plot.bag_mismatch(curves, 1.5)  # with L = 1.5 the hold is a real difference
     assert gap == pytest.approx(1.0) and when == pytest.approx(2.0)
     assert plot.bag_mismatch(curves[:1], 1.0) is None
+    back = [plot.Curve('x', 'bag', 'run', np.concatenate((t, t)), np.concatenate((held, held))),
+            curves[1]]
+    assert plot.bag_mismatch(back, 1.5) is None  # a bag across a ~/reset: not compared
+
+
+@pytest.mark.parametrize('every', [10, 50])  # 100 Hz, 20 Hz
+def test_a_run_onto_the_end_stop_matches_its_own_scenario(every, tmp_path):
+    """Transient IV's own run, held at L from 1.125 s: the last sample before the stop
+    bounds the comparison (the line from it to the first held sample cuts the corner,
+    1.6e-2 m at 20 Hz, which warned)."""
+    trajectory = simulate(load_scenario('transient_iv').params, 2.0, 1e-3)
+    assert trajectory.t_exit is not None and np.any(np.abs(trajectory.x) >= 1.0)
+    write_bag(tmp_path / 'iv', trajectory, every=every)
+    _, curves = plot.build(str(tmp_path / 'iv'), 'transient_iv')
+    gap, when = plot.bag_mismatch(curves, 1.0)
+    assert gap < (2e-5 if every == 10 else 1e-3) and when < trajectory.t_exit
 
 
 def test_command_line(bag, tmp_path, capsys):
