@@ -5,11 +5,13 @@ from __future__ import annotations
 import struct
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
 
 from blade_osc import plot
+from blade_osc.closed_form import closed_form
 from blade_osc.record import BagWriter, qos
 from blade_osc.scenarios import load_scenario
 from blade_osc.simulate import simulate
@@ -201,13 +203,25 @@ def test_bag_mismatch_stops_at_the_bags_end_stop():
 def test_a_run_onto_the_end_stop_matches_its_own_scenario(every, tmp_path):
     """Transient IV's own run, held at L from 1.125 s: the last sample before the stop
     bounds the comparison (the line from it to the first held sample cuts the corner,
-    1.6e-2 m at 20 Hz, which warned)."""
-    trajectory = simulate(load_scenario('transient_iv').params, 2.0, 1e-3)
-    assert trajectory.t_exit is not None and np.any(np.abs(trajectory.x) >= 1.0)
-    write_bag(tmp_path / 'iv', trajectory, every=every)
-    _, curves = plot.build(str(tmp_path / 'iv'), 'transient_iv')
-    gap, when = plot.bag_mismatch(curves, 1.0)
-    assert gap < (2e-5 if every == 10 else 1e-3) and when < trajectory.t_exit
+    1.6e-2 m at 20 Hz, which warned). Against the closed form at 1 kHz, so that some of
+    its points fall in that last interval (plot's own markers, 10 a second, may not)."""
+    params = load_scenario('transient_iv').params
+    trajectory = simulate(params, 2.0, 1e-3)   # it ends at the exit: then held at L to 2 s
+    free = trajectory.t < trajectory.t_exit
+    held_t = np.arange(np.count_nonzero(free), 2001) * 1e-3
+    rig = types.SimpleNamespace(t=np.concatenate((trajectory.t[free], held_t)))
+    for name in ('theta', 'x', 'z', 'omega', 'xdot', 'zdot', 'R_y', 'R_z'):
+        values = getattr(trajectory, name)[free]
+        hold = {'x': 1.0, 'xdot': 0.0}.get(name, values[-1])
+        setattr(rig, name, np.concatenate((values, np.full(held_t.size, hold))))
+    write_bag(tmp_path / 'iv', rig, every=every)
+    recorded = next(c for c in plot.bag_curves(tmp_path / 'iv') if c.panel == 'x')
+    t = np.arange(0, 2001) * 1e-3
+    x, _ = closed_form(params, t, method='auto')
+    gap, when = plot.bag_mismatch([recorded, plot.Curve('x', 'closed_form', 'iv', t, x)], 1.0)
+    assert gap < (5e-5 if every == 10 else 1e-3) and when < trajectory.t_exit
+    _, curves = plot.build(str(tmp_path / 'iv'), 'transient_iv')   # and as plot draws it
+    assert plot.bag_mismatch(curves, 1.0)[0] < plot.BAG_MISMATCH
 
 
 def test_command_line(bag, tmp_path, capsys):
