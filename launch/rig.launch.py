@@ -3,7 +3,9 @@
 Starts the simulator and the safety monitor on config/rig.yaml. Arguments:
   scenario:=transient_iv   also load config/scenarios/<scenario>.yaml
   use_loopback:=false      leave DDS to the environment instead of the
-                           package's loopback-only profile
+                           package's loopback-only profile (on, the launch
+                           also drops ROS_LOCALHOST_ONLY and the discovery
+                           variables that would override it)
   robot_state_publisher:=true
                            also start robot_state_publisher on
                            urdf/blade_rig.urdf, for TF and RViz's RobotModel
@@ -14,7 +16,7 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, UnsetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -44,9 +46,10 @@ def node_actions(share: str, scenario: str = '', use_loopback: bool = True,
                     additional_env=environment, output='screen')
                for executable, name in NODES]
     if robot_state_publisher:
-        # The URDF's joints are the sim's joint_states names; its dimensions are the
-        # structural defaults (read-only parameters, so a scenario cannot change them).
-        # joint_states are stamped in sim time, so its TF must be too.
+        # The URDF's joints are the sim's joint_states names; its dimensions are
+        # config/rig.yaml's structural defaults (H = 3 m, L = 1 m): a parameter file that
+        # changes shaft_height or half_length needs a URDF of its own. joint_states are
+        # stamped in sim time, so its TF must be too.
         with open(os.path.join(share, 'urdf', 'blade_rig.urdf')) as urdf:
             description = urdf.read()
         actions.append(dict(package='robot_state_publisher', executable='robot_state_publisher',
@@ -55,6 +58,13 @@ def node_actions(share: str, scenario: str = '', use_loopback: bool = True,
                                          'use_sim_time': True}],
                             additional_env=environment, output='screen'))
     return actions
+
+
+def environment_to_unset(use_loopback: bool) -> tuple:
+    """What the launch drops before starting the nodes: the variables that would override
+    the loopback profile (ROS_LOCALHOST_ONLY, discovery servers, static peers, ...). The
+    package's Python nodes drop them themselves, robot_state_publisher (C++) cannot."""
+    return __import__('blade_osc.dds').dds.OVERRIDING if use_loopback else ()
 
 
 def boolean(name: str, text: str) -> bool:
@@ -74,7 +84,8 @@ def _launch_nodes(context):
     use_loopback = boolean('use_loopback', LaunchConfiguration('use_loopback').perform(context))
     with_rsp = boolean('robot_state_publisher',
                        LaunchConfiguration('robot_state_publisher').perform(context))
-    return [Node(**action) for action in node_actions(share, scenario, use_loopback, with_rsp)]
+    return ([UnsetEnvironmentVariable(name) for name in environment_to_unset(use_loopback)]
+            + [Node(**action) for action in node_actions(share, scenario, use_loopback, with_rsp)])
 
 
 def generate_launch_description():

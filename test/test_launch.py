@@ -24,7 +24,7 @@ def load_launch_module(monkeypatch):
                      'launch_ros.actions'):
             stub = types.ModuleType(name)
             for attribute in ('LaunchDescription', 'DeclareLaunchArgument', 'OpaqueFunction',
-                              'LaunchConfiguration', 'Node'):
+                              'UnsetEnvironmentVariable', 'LaunchConfiguration', 'Node'):
                 setattr(stub, attribute, object)
             monkeypatch.setitem(sys.modules, name, stub)
     spec = importlib.util.spec_from_file_location('rig_launch', LAUNCH_FILE)
@@ -81,12 +81,21 @@ def test_launch_arguments_are_booleans_or_an_error(monkeypatch):
     monkeypatch.setattr(module, 'LaunchConfiguration', Argument)
     monkeypatch.setattr(module, 'get_package_share_directory', lambda package: share)
     monkeypatch.setattr(module, 'Node', lambda **action: action)
+    monkeypatch.setattr(module, 'UnsetEnvironmentVariable', lambda name: ('unset', name))
     with pytest.raises(ValueError, match="use_loopback:='ture'"):
         module._launch_nodes(None)
     arguments.update(use_loopback='1', robot_state_publisher='TRUE')
-    actions = module._launch_nodes(None)
-    assert [a['executable'] for a in actions] == ['sim', 'monitor', 'robot_state_publisher']
-    assert all(a['additional_env']['BLADE_OSC_DDS'] == 'loopback' for a in actions)
+    *unset, sim, monitor, rsp = module._launch_nodes(None)
+    # First the variables that would override the profile, for robot_state_publisher (C++):
+    # ROS_LOCALHOST_ONLY=1 makes rmw_fastrtps open a socket on 0.0.0.0.
+    from blade_osc.dds import OVERRIDING
+    assert unset == [('unset', name) for name in OVERRIDING]
+    assert 'ROS_LOCALHOST_ONLY' in OVERRIDING
+    assert [a['executable'] for a in (sim, monitor, rsp)] == ['sim', 'monitor',
+                                                              'robot_state_publisher']
+    assert all(a['additional_env']['BLADE_OSC_DDS'] == 'loopback' for a in (sim, monitor, rsp))
+    arguments.update(use_loopback='false')
+    assert all(isinstance(a, dict) for a in module._launch_nodes(None))  # nothing unset
 
 
 def test_launch_file_robot_state_publisher_gets_the_urdf_of_the_sims_joints(monkeypatch):
@@ -98,7 +107,7 @@ def test_launch_file_robot_state_publisher_gets_the_urdf_of_the_sims_joints(monk
     assert rig == module.node_actions(share, scenario='transient_iv')
     assert (rsp['package'], rsp['executable']) == ('robot_state_publisher',
                                                    'robot_state_publisher')
-    assert rsp['additional_env'] == rig[0]['additional_env']  # the same DDS profile
+    assert rsp['additional_env'] == rig[0]['additional_env']  # the profile (and see below)
     (parameters,) = rsp['parameters']
     assert parameters['use_sim_time'] is True  # joint_states carry sim time
     robot = ET.fromstring(parameters['robot_description'])
