@@ -361,8 +361,9 @@ class SafetyMonitor:
         self.first_received: float | None = None  # steady time of the first message of any stream
         # Consecutive joint_states that repeat the previous state while something
         # moves: a frozen sensor (new stamps, old values). theta, x or z must
-        # move whenever omega, x' or z' is not 0, so repeats then are no new data,
-        # and the stream is treated as silent since its last changing sample.
+        # change wherever omega, x' or z' moves it by more than rounding (see
+        # on_joint_state), so repeats then are no new data, and the stream is
+        # treated as silent since its last changing sample.
         self.frozen_samples = 0
         # joint_states the sim published and this monitor never got (from the
         # stamps' steps; a reader that falls behind loses the oldest): the
