@@ -6,8 +6,8 @@ location for the impact.
 """
 import dataclasses
 import math
-import re
 import random
+import re
 
 import numpy as np
 import pytest
@@ -247,7 +247,6 @@ def test_joint_efforts_are_the_forces_on_each_joint():
     em = Emulator(p, DT)
     em.reset()
     em.integrator.state[3], em.integrator.state[4] = 0.02, 0.1   # the hub off its rest
-    _, x, xdot, z, _ = em.integrator.state[:5]
     rotor, bead, lift = em.efforts()
     assert rotor == pytest.approx(2.0 * -0.5 / 2.0)
     assert bead == pytest.approx(0.25 - 3.0 * 0.3 - 0.4 * -0.8) and bead > 0.25 - 0.9
