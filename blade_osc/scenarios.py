@@ -45,13 +45,16 @@ def scenario_names() -> list[str]:
 
 def read_ros_parameters(path: Path, node_name: str = 'blade_sim') -> dict:
     """The parameters a ROS parameter file gives node `node_name`: its
-    `/**: ros__parameters:` section, overridden by its own `node_name:` one."""
+    `/**: ros__parameters:` section, overridden by its own `node_name:` (or
+    `/node_name:`) one; a file must have one of them."""
     with open(path, encoding='utf-8') as stream:
         document = yaml.safe_load(stream)
-    if not isinstance(document, dict) or '/**' not in document:
-        raise ValueError(f'{path}: expected a "/**: ros__parameters:" mapping')
+    sections = ('/**', node_name, '/' + node_name)
+    if not isinstance(document, dict) or not set(sections) & set(document):
+        raise ValueError(f'{path}: expected a "/**: ros__parameters:" mapping '
+                         f'(or a "{node_name}:" one)')
     values = {}
-    for section in ('/**', node_name):
+    for section in sections:
         entries = (document.get(section) or {}).get('ros__parameters', {})
         if not isinstance(entries, dict):
             raise ValueError(f'{path}: {section}: ros__parameters must be a mapping')

@@ -58,7 +58,7 @@ def test_launch_file_describes_sim_and_monitor(monkeypatch):
     assert all(len(a['parameters']) == 1 for a in module.node_actions(share))
 
 
-def test_launch_arguments_are_booleans_or_an_error(monkeypatch):
+def test_launch_arguments_are_booleans_or_an_error(monkeypatch, tmp_path):
     """use_loopback:=ture (or 1, yes) opened DDS to the network: only 'false' or '0'
     leave the loopback profile, and a word that is neither is refused."""
     module = load_launch_module(monkeypatch)
@@ -70,7 +70,8 @@ def test_launch_arguments_are_booleans_or_an_error(monkeypatch):
             module.boolean('use_loopback', text)
     # And the launch function reads its arguments so (launch's pieces stood in for).
     share = str(config_dir().parent)
-    arguments = {'scenario': '', 'use_loopback': 'ture', 'robot_state_publisher': 'false'}
+    arguments = {'scenario': '', 'use_loopback': 'ture', 'robot_state_publisher': 'false',
+                 'params_file': ''}
 
     class Argument:
         def __init__(self, name):
@@ -94,8 +95,13 @@ def test_launch_arguments_are_booleans_or_an_error(monkeypatch):
     assert [a['executable'] for a in (sim, monitor, rsp)] == ['sim', 'monitor',
                                                               'robot_state_publisher']
     assert all(a['additional_env']['BLADE_OSC_DDS'] == 'loopback' for a in (sim, monitor, rsp))
-    arguments.update(use_loopback='false')
-    assert all(isinstance(a, dict) for a in module._launch_nodes(None))  # nothing unset
+    assert len(sim['parameters']) == 1
+    (tmp_path / 'mine.yaml').write_text('/**:\n  ros__parameters:\n    half_length: 2.0\n')
+    arguments.update(use_loopback='false', params_file=str(tmp_path / 'mine.yaml'))
+    launched = module._launch_nodes(None)
+    assert all(isinstance(a, dict) for a in launched)  # nothing unset
+    assert launched[0]['parameters'][-1] == str(tmp_path / 'mine.yaml')
+    assert 'upper="2.0"' in launched[-1]['parameters'][0]['robot_description']
 
 
 def test_launch_file_robot_state_publisher_gets_the_urdf_of_the_sims_joints(monkeypatch):
@@ -114,8 +120,31 @@ def test_launch_file_robot_state_publisher_gets_the_urdf_of_the_sims_joints(monk
     movable = {joint.get('name') for joint in robot.iter('joint')
                if joint.get('type') != 'fixed'}
     assert movable == set(JOINT_NAMES)
+    # At the default dimensions it is the shipped file (test_urdf keeps that equal).
+    urdf_file = config_dir().parent / 'urdf' / 'blade_rig.urdf'
+    assert parameters['robot_description'] == urdf_file.read_text()
     setup = SETUP_PY.read_text()
-    assert "'/urdf', glob('urdf/*.urdf')" in setup  # installed where the launch file reads it
+    assert "'/urdf', glob('urdf/*.urdf')" in setup  # installed for users of the file
+
+
+def test_launch_params_file_reaches_the_nodes_and_the_urdf(monkeypatch, tmp_path):
+    module = load_launch_module(monkeypatch)
+    share = str(config_dir().parent)
+    longer = tmp_path / 'longer_rod.yaml'
+    longer.write_text('/**:\n  ros__parameters:\n    half_length: 2.0\n    shaft_height: 5.0\n')
+    *rig, rsp = module.node_actions(share, scenario='transient_iv', robot_state_publisher=True,
+                                    params_file=str(longer))
+    for action in rig:  # after the scenario, so it wins as a last --params-file does
+        assert action['parameters'][1:] == [
+            str(config_dir() / 'scenarios' / 'transient_iv.yaml'), str(longer)]
+    robot = ET.fromstring(rsp['parameters'][0]['robot_description'])
+    joint = {j.get('name'): j for j in robot.iter('joint')}
+    assert joint['bead_joint'].find('limit').get('upper') == '2.0'
+    assert joint['lift_joint'].find('origin').get('xyz') == '0 0 5.0'
+    # A file the sim would refuse stops the launch before anything starts.
+    longer.write_text('/**:\n  ros__parameters:\n    half_length: -2.0\n')
+    with pytest.raises(ValueError, match='half_length'):
+        module.node_actions(share, robot_state_publisher=True, params_file=str(longer))
 
 
 def test_launch_description_with_launch_ros():
@@ -130,4 +159,4 @@ def test_launch_description_with_launch_ros():
     spec.loader.exec_module(module)
     description = module.generate_launch_description()
     names = [getattr(entity, 'name', None) for entity in description.entities]
-    assert {'scenario', 'use_loopback', 'robot_state_publisher'} <= set(names)
+    assert {'scenario', 'params_file', 'use_loopback', 'robot_state_publisher'} <= set(names)

@@ -1,10 +1,12 @@
-"""urdf/blade_rig.urdf agrees with the simulator's joints and config/rig.yaml."""
+"""urdf/blade_rig.urdf (blade_osc.urdf) agrees with the simulator's joints and
+config/rig.yaml, and describe() draws other rigs at their own dimensions."""
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
 
 from blade_osc.scenarios import config_dir, read_ros_parameters
+from blade_osc.urdf import describe, dimensions, main
 
 URDF = Path(__file__).resolve().parents[1] / 'urdf' / 'blade_rig.urdf'
 
@@ -36,11 +38,59 @@ def test_joint_names_types_and_axes_match_the_simulator(robot):
 
 def test_dimensions_match_the_default_parameters(robot):
     defaults = read_ros_parameters(config_dir() / 'rig.yaml')
-    half_length, height = defaults['half_length'], defaults['shaft_height']
+    assert_dimensions(robot, defaults['half_length'], defaults['shaft_height'])
+    # The shipped file is describe()'s text, so the launch's and a user's agree.
+    assert URDF.read_text() == describe(defaults['half_length'], defaults['shaft_height'])
+
+
+@pytest.mark.parametrize('half_length, height', [(2.5, 0.5), (0.123, 7.0), (1e3, 0.0)])
+def test_describe_draws_a_rig_at_its_own_dimensions(half_length, height):
+    robot = ET.fromstring(describe(half_length, height))
+    assert_dimensions(robot, half_length, height)
+    assert (joints(robot).keys()
+            == joints(ET.parse(URDF).getroot()).keys())  # the same joints, whatever the size
+    shaft = next(link for link in robot.findall('link') if link.get('name') == 'shaft')
+    assert float(shaft.find('visual/geometry/cylinder').get('length')) == height
+    assert floats(shaft.find('visual/origin').get('xyz')) == [0, 0, height / 2]
+
+
+@pytest.mark.parametrize('half_length, height', [(0.0, 3.0), (-1.0, 3.0), (1.0, -0.1),
+                                                 (float('nan'), 3.0), (1.0, float('inf'))])
+def test_describe_refuses_a_rig_the_sim_would_refuse(half_length, height):
+    with pytest.raises(ValueError, match='half_length|shaft_height'):
+        describe(half_length, height)
+
+
+def test_dimensions_follow_the_parameter_files_in_order(tmp_path, capsys):
+    rig_yaml = config_dir() / 'rig.yaml'
+    shorter = tmp_path / 'shorter.yaml'
+    shorter.write_text('/**:\n  ros__parameters:\n    half_length: 0.5\n')
+    own = tmp_path / 'own.yaml'  # a node section only, as ros2 param dump writes it
+    own.write_text('blade_sim:\n  ros__parameters:\n    shaft_height: 4.0\n')
+    defaults = read_ros_parameters(rig_yaml)
+    height = defaults['shaft_height']
+    assert dimensions([rig_yaml]) == (defaults['half_length'], height)
+    assert dimensions([rig_yaml, shorter]) == (0.5, height)
+    assert dimensions([rig_yaml, shorter, own]) == (0.5, 4.0)
+    assert dimensions([rig_yaml, own, shorter]) == (0.5, 4.0)
+    assert main([str(shorter), str(own)]) == 0
+    assert_dimensions(ET.fromstring(capsys.readouterr().out), 0.5, 4.0)
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('/**:\n  ros__parameters:\n    half_length: 0.0\n')
+    assert main([str(broken)]) == 2
+    out, err = capsys.readouterr()
+    assert out == '' and 'half_length = 0.0 m' in err
+    assert main([str(tmp_path / 'absent.yaml')]) == 2
+    assert 'absent.yaml' in capsys.readouterr().err
+
+
+def assert_dimensions(robot, half_length, height):
     bead = joints(robot)['bead_joint'].find('limit')
     assert (float(bead.get('lower')), float(bead.get('upper'))) == (-half_length, half_length)
-    lift_origin = floats(joints(robot)['lift_joint'].find('origin').get('xyz'))
-    assert lift_origin == [0, 0, height]
+    lift = joints(robot)['lift_joint']
+    assert floats(lift.find('origin').get('xyz')) == [0, 0, height]
+    assert (float(lift.find('limit').get('lower')),
+            float(lift.find('limit').get('upper'))) == (-height, height)
     rod = next(link for link in robot.findall('link') if link.get('name') == 'rod')
     lengths = [float(c.get('length')) for c in rod.iter('cylinder')]
     assert lengths == [2 * half_length]

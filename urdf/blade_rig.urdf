@@ -1,9 +1,9 @@
 <?xml version="1.0"?>
-<!-- The rig for robot_state_publisher and RViz: joint names match the
-     simulator's joint_states (rotor_joint, bead_joint, lift_joint).
-     Dimensions are the defaults of config/rig.yaml: shaft_height H = 3 m,
-     half_length L = 1 m (rod length 2L, bead_joint limits +-L). The kinematic
-     chain is base -> shaft (rotor_joint, revolute about z) -> hub (lift_joint,
+<!-- The rig for robot_state_publisher and RViz (blade_osc.urdf.describe):
+     joint names match the simulator's joint_states (rotor_joint, bead_joint,
+     lift_joint). Dimensions: shaft_height H = 3.0 m, half_length L = 1.0 m
+     (rod length 2L, bead_joint limits +-L). The kinematic chain is
+     base -> shaft (rotor_joint, revolute about z) -> hub (lift_joint,
      prismatic along z, at height H) -> rod -> bead (bead_joint, prismatic
      along the rod's x axis). The frame `bead` (the rod's co-rotating axes at
      the bead, where the force acts) is the reaction_wrench's. -->
