@@ -37,7 +37,9 @@ TEMPLATE = """\
   <material name="stop"><color rgba="0.8 0.0 0.0 1.0"/></material>
 
   <link name="base">
-    <visual><geometry><cylinder radius="0.3" length="0.05"/></geometry><material name="steel"/></visual>
+    <visual>
+      <geometry><cylinder radius="0.3" length="0.05"/></geometry><material name="steel"/>
+    </visual>
   </link>
   <link name="shaft">
     <visual>
