@@ -33,7 +33,7 @@ def node_actions(share: str, scenario: str = '', use_loopback: bool = True,
     if scenario:
         parameters.append(os.path.join(share, 'config', 'scenarios', f'{scenario}.yaml'))
     if params_file:
-        parameters.append(os.path.abspath(params_file))
+        parameters.append(os.path.abspath(os.path.expanduser(params_file)))  # ~ as a shell would
     # Each node applies the loopback profile itself (blade_osc.dds, which also
     # drops ROS_LOCALHOST_ONLY and forces Fast DDS); off, it must be told so.
     environment = {}

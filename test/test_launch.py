@@ -141,6 +141,10 @@ def test_launch_params_file_reaches_the_nodes_and_the_urdf(monkeypatch, tmp_path
     joint = {j.get('name'): j for j in robot.iter('joint')}
     assert joint['bead_joint'].find('limit').get('upper') == '2.0'
     assert joint['lift_joint'].find('origin').get('xyz') == '0 0 5.0'
+    # params_file:=~/... is not expanded by the shell after ':='.
+    monkeypatch.setenv('HOME', str(tmp_path))
+    from_home = module.node_actions(share, params_file='~/longer_rod.yaml')
+    assert from_home[0]['parameters'][-1] == str(longer)
     # A file the sim would refuse stops the launch before anything starts.
     longer.write_text('/**:\n  ros__parameters:\n    half_length: -2.0\n')
     with pytest.raises(ValueError, match='half_length'):
