@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from scipy.optimize import brentq
 
-from .integrator import RigIntegrator
+from .integrator import RigIntegrator, step_problem
 from .omega_law import setpoint_law
 from .params import RigParams, starting_law_problem
 
@@ -46,6 +46,20 @@ class Limits:
             raise ValueError(f'restitution = {self.restitution}: must be in [0, 1]')
 
 
+def rig_problem(params: RigParams, dt: float, limits: Limits) -> str | None:
+    """Why the emulator cannot run this rig under these limits at step dt, or None:
+    a starting law past the limits, or a mode faster than RK4 at dt follows."""
+    return (starting_law_problem(params, limits.max_brake_torque, limits.max_omega)
+            or _step_problem(params, dt, limits))
+
+
+def _step_problem(params: RigParams, dt: float, limits: Limits) -> str | None:
+    """integrator.step_problem for any omega up to max(omega0, max_omega) (a driving
+    torque can spin the shaft past max_omega; that is not checked)."""
+    problem = step_problem(params, dt, max(params.omega0, limits.max_omega))
+    return problem and problem + ': raise integration_rate (the parameter file) or change the rig'
+
+
 class Emulator:
     def __init__(self, params: RigParams, dt: float, limits: Limits | None = None):
         self.dt = dt
@@ -68,8 +82,7 @@ class Emulator:
     # -- state ---------------------------------------------------------
     def reset(self) -> None:
         """Back to t = 0, the initial state and the parameters' brake law."""
-        problem = starting_law_problem(self.params, self.limits.max_brake_torque,
-                                       self.limits.max_omega)
+        problem = rig_problem(self.params, self.dt, self.limits)
         if problem:
             raise ValueError(problem)
         self.integrator = RigIntegrator(self.params, self.dt)
@@ -131,7 +144,11 @@ class Emulator:
                 -p.k1 * z)
 
     def set_params(self, params: RigParams) -> None:
-        """New coefficients from the next step; initial-state fields wait for reset()."""
+        """New coefficients from the next step; initial-state fields wait for reset().
+        A rig this step cannot follow is refused, and the old one kept."""
+        problem = _step_problem(params, self.dt, self.limits)
+        if problem:
+            raise ValueError(problem)
         self.params = params
         self.integrator.set_params(params)
 

@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 from scipy.optimize import brentq
 
-from .integrator import RigIntegrator
+from .integrator import RigIntegrator, step_problem
 from .omega_law import OmegaRamp, setpoint_law, torque_law
 from .params import ALL_FIELDS, RigParams, field_problem, starting_law_problem
 
@@ -38,7 +38,12 @@ STATUS_NAMES = ('blade_monitor: bead position', 'blade_monitor: reaction R_y',
 # Coarse on purpose: it keeps a 2 s forecast at 400 RK4 steps (a few ms of
 # CPU). The bead's frequencies are ~3 rad/s, so RK4's error at 5 ms is far
 # below what matters here, and brentq locates the crossing inside the step.
+# A rig too fast for it is refused, not forecast wrongly: its oscillations
+# must stay within FORECAST_REACH / FORECAST_STEP = 200 1/s, at most a radian
+# per step (the default rig's is 3.2 1/s), its decays within RK4's stability,
+# 500 1/s (the rotation's is 100 1/s at max_omega; integrator.step_problem).
 FORECAST_STEP = 0.005  # s of sim time
+FORECAST_REACH = 1.0
 # s, steady: how long a report of the rig's latch may hold true after this
 # monitor released its own before it counts as a latch this monitor does not
 # hold. An echo of its own (a report sent before the release, delivered after
@@ -126,6 +131,11 @@ class MonitorConfig:
         problem = starting_law_problem(self.rig, self.max_brake_torque, self.max_omega)
         if problem:
             raise ValueError(problem)
+        problem = (self.forecast_horizon > 0.0 and step_problem(
+            self.rig, FORECAST_STEP, max(self.rig.omega0, self.max_omega), FORECAST_REACH))
+        if problem:
+            raise ValueError(f"{problem}: the forecast's steps; lower max_omega or change "
+                             'the rig (forecast_horizon 0 turns the forecast off)')
         # The sim's samples come every 1/publish_rate s of sim time, so at
         # least that far apart on the wall clock at real_time_factor <= 1:
         # below one period every sample is stale before the next comes (the

@@ -63,13 +63,13 @@ from std_srvs.srv import SetBool, Trigger  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from .cdr_template import CdrTemplate  # noqa: E402
-from .emulator import END_STOPS, Emulator, Faults, Limits  # noqa: E402
+from .emulator import END_STOPS, Emulator, Faults, Limits, rig_problem  # noqa: E402
 from .markers import VALUE_COUNT, fill_rig_markers, geometry_values, rig_geometry  # noqa: E402
 from .node_runtime import (  # noqa: E402
     ConfigError, Entities, Managed, WakeupThread, declare_checked, rig_parameter_specs,
     run_node, shared_parameter_names, use_realtime_priority)
 from .pacing import Pacer  # noqa: E402
-from .params import ALL_FIELDS, RigParams, starting_law_problem  # noqa: E402
+from .params import ALL_FIELDS, RigParams  # noqa: E402
 from .scenarios import config_dir, read_ros_parameters  # noqa: E402
 
 JOINT_NAMES = ['rotor_joint', 'bead_joint', 'lift_joint']
@@ -447,7 +447,7 @@ class SimRig(Entities):
             params = self.emulator.params.replace(**rig)
             limits = {c.name: c.value for c in changes if c.name in LIMIT_NAMES}
             limits = Limits(**{**vars(self.emulator.limits), **limits})
-            problem = (starting_law_problem(params, limits.max_brake_torque, limits.max_omega)
+            problem = (rig_problem(params, self.emulator.dt, limits)
                        or self.emulator.command_problem(limits))
             if problem:
                 raise ValueError(problem)

@@ -31,7 +31,7 @@ from scipy.linalg import lapack
 from scipy.optimize import brentq
 
 from .dynamics import Coefficients, reactions
-from .integrator import RigIntegrator, rk4_angle, rk4_hub
+from .integrator import RigIntegrator, rk4_angle, rk4_hub, step_problem
 from .omega_law import OmegaRamp, brake_law
 from .params import RigParams
 
@@ -172,9 +172,14 @@ def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
     last_step = t_end - n_steps * dt
     if not last_step > 1e-9 * dt:
         last_step = 0.0
+    law = omega_law if omega_law is not None else brake_law(params)
+    # The laws are monotone ramps: their fastest omega is at an end of the run.
+    problem = step_problem(params, dt, float(np.max(np.abs(law.omega_array(
+        np.array([0.0, t_end]))))))
+    if problem:
+        raise ValueError(f'{problem}: use a smaller dt')
     if params.extensions_on:
         return simulate_stepping(params, n_steps, dt, omega_law, last_step)
-    law = omega_law if omega_law is not None else brake_law(params)
     t = dt * np.arange(n_steps + 1, dtype=float)
     omega_grid = law.omega_array(t)
     w1, w2, w3 = omega_grid[:-1], law.omega_array(t[:-1] + 0.5 * dt), omega_grid[1:]

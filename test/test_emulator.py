@@ -113,6 +113,23 @@ def test_a_starting_law_beyond_the_command_limits_is_refused(params, limits, wor
         em.reset()
 
 
+def test_a_rig_faster_than_the_step_is_refused_at_start_and_as_a_change():
+    """k2 = 1e7 N/m at 1 kHz: RK4 would amplify the spring's 3162 1/s oscillation into
+    noise (integrator.step_problem); a max_omega of 3000 rad/s lets the rotation's decay
+    of -3000 1/s in."""
+    with pytest.raises(ValueError, match='has an oscillation at 3162 1/s.*raise integration_rate'):
+        Emulator(RigParams(k2=1e7), DT)
+    with pytest.raises(ValueError, match='the bead at omega = 3000 rad/s has a decay'):
+        Emulator(RigParams(), DT, Limits(max_omega=3000.0))
+    em = Emulator(RigParams(), DT)
+    with pytest.raises(ValueError, match='k2 = 1e\\+07 N/m'):
+        em.set_params(RigParams(k2=1e7))
+    assert em.params == RigParams() and em.integrator.params == RigParams()  # kept
+    em.set_params(RigParams(k2=1e5))  # 316 1/s: 0.32 of a radian a step
+    assert em.integrator.coefficients.k2_rate == 1e5
+    assert Emulator(RigParams(k2=1e7), DT / 10).params.k2 == 1e7  # a finer step follows it
+
+
 def test_lower_limits_are_checked_against_the_command_in_force():
     """A limit lowered below the command in force would leave a command that
     is refused when sent integrated: command_problem names it; a command
@@ -410,8 +427,9 @@ def test_bounce_with_outward_push_never_passes_the_stop():
 @pytest.mark.parametrize('end_stop', ['halt', 'bounce'])
 def test_coarse_steps_never_integrate_past_the_stop(end_stop):
     # 50 m/s at dt = 0.05 s would carry the bead 2.5 m past the stop in one step.
+    # (max_omega 10 rad/s: at the default 100 the rotation's decay is too fast for 50 ms.)
     p = RigParams(v0=50.0, k2=1.0, omega0=0.0, brake_torque=0.0)
-    em = Emulator(p, 0.05, Limits(end_stop=end_stop, restitution=1.0))
+    em = Emulator(p, 0.05, Limits(end_stop=end_stop, restitution=1.0, max_omega=10.0))
     for _ in range(400):
         assert em.advance(1)
         assert abs(em.state[1]) <= p.half_length
@@ -805,8 +823,11 @@ RUN_CASES = {
     'timeouts': ('transient_i', {}, 'halt', 0.5, 0.25, 0.05, False, {'timeout'}),
     'parameters change': ('transient_iii', {}, 'halt', 0.5, 0.7, 0.05, True, {'timeout'}),
     'forced bounce': ('forced', {}, 'bounce', 0.5, 0.0, 0.05, False, {'hit'}),
-    'diverges': ('transient_i', {'k1': 1e7}, 'halt', 0.5, 0.0, 0.05, False, {'failure'}),
+    'diverges': ('transient_i', {}, 'halt', 0.5, 0.0, 0.05, False, {'failure'}),
 }
+# A rig the emulator refuses (integrator.step_problem), put into its integrator past the
+# check, so that the failure path still runs: the hub on k1 = 1e7 N/m at 1 kHz overflows.
+PAST_THE_CHECK = {'diverges': {'k1': 1e7}}
 
 
 @pytest.mark.parametrize('case', list(RUN_CASES))
@@ -820,6 +841,8 @@ def test_advance_in_runs_equals_step_by_step(case):
                        for _ in range(2))
     for em in (fast, reference):
         em.set_command_timeout(timeout)
+        if case in PAST_THE_CHECK:
+            em.integrator.set_params(dataclasses.replace(p, **PAST_THE_CHECK[case]))
     rng = random.Random(3)
     reached = set()
     while fast.step_count < 15_000 and not fast.failure:

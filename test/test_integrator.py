@@ -783,3 +783,65 @@ def test_simulate_reports_no_exit_after_t_end():
     assert trajectory.t_exit is None
     assert trajectory.t[-1] == pytest.approx(1.1252, abs=1e-12)
     assert np.all(np.abs(trajectory.x) < p.half_length)
+
+
+# --------------------------------------------------------------------------
+# A step too long for the rig: refused, never integrated into noise
+
+def test_the_stable_reach_lies_inside_rk4s_stability_region():
+    """|R(z)| <= 1 on the closed left half-disk of radius STABLE_REACH (sampled densely,
+    boundary included), and not much beyond: on the negative real axis RK4 amplifies
+    from 2.785, on the imaginary axis from 2.828."""
+    from blade_osc.integrator import STABLE_REACH
+
+    def amplification(z):
+        return np.abs(1 + z * (1 + z / 2 * (1 + z / 3 * (1 + z / 4))))
+    radius = np.linspace(0.0, STABLE_REACH, 251)[:, None]
+    angle = np.linspace(np.pi / 2, 3 * np.pi / 2, 721)[None, :]
+    assert np.max(amplification(radius * np.exp(1j * angle))) <= 1.0 + 1e-15
+    assert amplification(-2.80) > 1.0 and amplification(2.84j) > 1.0
+    assert STABLE_REACH >= 2.5
+
+
+@pytest.mark.parametrize('changes, dt, where', [
+    (dict(k2=1e7), 1e-3, 'the bead at omega = 0 rad/s has an oscillation'),  # 3162 1/s
+    (dict(k2=1e5, mass=1e-2), 1e-3, 'the bead at omega = 0 rad/s'),
+    (dict(damping=3000.0), 1e-3, 'the bead at omega = 3 rad/s has a decay'),  # about -A
+    (dict(k1=1e7), 1e-3, 'the hub on k1'),
+    (dict(omega0=3000.0), 1e-3, 'the bead at omega = 3000 rad/s'),  # flung: -omega too
+    (dict(), 1.0, 'the bead at omega = 0 rad/s'),  # the default rig at 1 s steps
+])
+def test_a_rig_faster_than_the_step_is_refused_with_its_mode(changes, dt, where):
+    from blade_osc.integrator import step_problem
+    p = RigParams(**changes)
+    problem = step_problem(p, dt, p.omega0)
+    assert problem is not None and problem.startswith(where), problem
+    assert 'fixed-step RK4' in problem
+    with pytest.raises(ValueError, match='fixed-step RK4.*use a smaller dt'):
+        simulate(p, 2.0 * dt, dt)
+    # Finer steps follow it: 100 times finer, 20 steps against DOP853 to 1e-6.
+    fine = dt / 100
+    assert step_problem(p, fine, p.omega0) is None
+    trajectory = simulate(p, 20 * fine, fine)
+    x_ref = Reference(p, trajectory.t[-1])(trajectory.t)[1]
+    assert np.max(np.abs(trajectory.x - x_ref)) <= 1e-6 * np.max(np.abs(x_ref))
+
+
+def test_the_reach_is_where_the_stepping_starts_to_amplify():
+    """Just inside the reach an undamped spring keeps its amplitude; well past RK4's
+    boundary (what the check refuses) the state grew a hundredfold in 50 steps: before,
+    k2 = 1e7 N/m at 1 kHz 'hit' the end stop 12 ms into transient I."""
+    from blade_osc.integrator import STABLE_REACH, step_problem
+    dt = 1e-3
+    inside = RigParams(k2=(0.99 * STABLE_REACH / dt) ** 2, damping=0.0, x0=0.01, v0=0.0)
+    assert step_problem(inside, dt) is None
+    integrator = RigIntegrator(inside, dt, omega_law=OmegaRamp(0.0, 0.0, 0.0))
+    for _ in range(50):
+        integrator.step()
+    assert abs(integrator.state[1]) <= 0.01
+    outside = inside.replace(k2=(3.0 / dt) ** 2)  # past 2.828 on the imaginary axis
+    assert step_problem(outside, dt) is not None
+    integrator = RigIntegrator(outside, dt, omega_law=OmegaRamp(0.0, 0.0, 0.0))
+    for _ in range(50):
+        integrator.step()
+    assert abs(integrator.state[1]) > 100 * 0.01

@@ -805,6 +805,10 @@ REFUSED_PARAMETERS = [
     ('brake_torque', -20.0, None, 'the starting command must satisfy'),
     ('max_brake_torque', 0.1, None, 'the starting command must satisfy'),  # I's 0.3 N*m
     ('omega0', 150.0, None, 'omega0 <= max_omega'),
+    # Faster than RK4 at the 1 ms step follows: refused, never integrated into noise.
+    ('k2', 1e7, None, 'within which fixed-step RK4 follows it: raise integration_rate'),
+    ('k1', 1e7, None, 'the hub on k1'),
+    ('max_omega', 3000.0, None, 'the bead at omega = 3000 rad/s'),
 ]
 
 
