@@ -230,8 +230,9 @@ def build(bag: str | None, scenario: str | None, ry_limit: float | None = None,
         return figure(scenario_curves(scenario), title, length, ry_limit)
     curves = bag_curves(bag)
     if scenario:
-        # The bag's own run is the line; the model of the scenario it ran adds markers.
-        curves += model_curves(loaded.params, max(c.t[-1] for c in curves if c.panel == 'x'),
+        # The bag's own run is the line; the model of the scenario it ran adds markers, over
+        # the bag's span (its joint_states', or its reaction_wrench's when it has only those).
+        curves += model_curves(loaded.params, max(c.t[-1] for c in curves if c.panel != 'path'),
                                scenario, with_simulate=False)
         title = f'bag {bag}, with the closed form of {scenario}'
     else:

@@ -51,6 +51,23 @@ DISCOVERY_PERIOD = 0.1  # s (steady): how often to look for the topics not yet s
 HISTORY_DEPTH = 10000  # messages the reader queues while this process is busy (~10 s at 1 kHz)
 
 
+def recording_qos(profiles) -> tuple[QoSProfile, list]:
+    """The subscription's QoS for a topic whose publishers offer `profiles`, and those
+    offers as the bag stores them (each its own, as ros2 bag record does). Reliable and
+    transient-local only if every publisher offers it: a reliable or latched reader
+    matches no best-effort or volatile writer, so one such writer would go unrecorded."""
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles)
+    subscription = QoSProfile(
+        depth=HISTORY_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                    else DurabilityPolicy.VOLATILE))
+    offered = [qos(p.reliability == ReliabilityPolicy.RELIABLE,
+                   p.durability == DurabilityPolicy.TRANSIENT_LOCAL, p.depth) for p in profiles]
+    return subscription, offered
+
+
 def message_class(msgtype: str):
     """The rclpy message class of 'pkg/msg/Name'."""
     package, _, name = msgtype.split('/')
@@ -81,16 +98,8 @@ class RecordNode(Node):
                 self.get_logger().error(f'{topic}: type {msgtype} unknown to the rosbags '
                                         'type store: not recorded')
                 continue
-            profiles = [p.qos_profile for p in publishers]
-            reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
-            latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles)
-            self.bag.add_topic(topic, msgtype, [qos(reliable, latched, p.depth) for p in profiles])
-            subscription_qos = QoSProfile(
-                depth=HISTORY_DEPTH,
-                reliability=(ReliabilityPolicy.RELIABLE if reliable
-                             else ReliabilityPolicy.BEST_EFFORT),
-                durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                            else DurabilityPolicy.VOLATILE))
+            subscription_qos, offered = recording_qos([p.qos_profile for p in publishers])
+            self.bag.add_topic(topic, msgtype, offered)
             self.create_subscription(message_class(msgtype), topic,
                                      lambda cdr, topic=topic: self._write(topic, cdr),
                                      subscription_qos, raw=True)

@@ -225,6 +225,17 @@ def run_chunk(base: RigParams, t_end: float, dt: float,
     return [run_point(base, t_end, dt, point) for point in points]
 
 
+def run_problem(t_end: float, dt: float, workers: int | None = None) -> str | None:
+    """Why run_sweep would refuse these arguments, or None."""
+    if not (math.isfinite(t_end) and t_end > 0.0):
+        return f't_end = {t_end} s: must be a finite number > 0'
+    if not (math.isfinite(dt) and 0.0 < dt <= t_end):
+        return f'dt = {dt} s: must be a finite number in (0, t_end]'
+    if workers is not None and workers < 1:
+        return f'workers = {workers}: must be >= 1'
+    return None
+
+
 def run_sweep(grid: SweepGrid, base_params: RigParams, t_end: float, dt: float = 1e-3,
               executor=None, workers: int | None = None,
               chunk_size: int | None = None) -> list[PointResult]:
@@ -237,12 +248,9 @@ def run_sweep(grid: SweepGrid, base_params: RigParams, t_end: float, dt: float =
     chunk_size: points per task; default about CHUNKS_PER_WORKER tasks per
     worker (`workers`, else os.cpu_count(), also with an executor)."""
     # Checked here: a bad t_end is the caller's mistake, not one per point.
-    if not (math.isfinite(t_end) and t_end > 0.0):
-        raise ValueError(f't_end = {t_end} s: must be a finite number > 0')
-    if not (math.isfinite(dt) and 0.0 < dt <= t_end):
-        raise ValueError(f'dt = {dt} s: must be a finite number in (0, t_end]')
-    if workers is not None and workers < 1:
-        raise ValueError(f'workers = {workers}: must be >= 1')
+    problem = run_problem(t_end, dt, workers)
+    if problem:
+        raise ValueError(problem)
     points = grid.points()
     if chunk_size is None:
         share = CHUNKS_PER_WORKER * (workers or os.cpu_count() or 1)
@@ -451,6 +459,9 @@ def main(argv=None):
     ry_limit = options.ry_limit
     if ry_limit is None:
         ry_limit = float(read_ros_parameters(config_dir() / 'rig.yaml')['ry_limit'])
+    problem = run_problem(t_end, options.dt, options.workers)
+    if problem:  # before -o is created
+        parser.error(problem)
     try:
         options.output.mkdir(parents=True, exist_ok=True)  # before the work, not after
     except OSError as error:

@@ -112,14 +112,17 @@ def test_forced_case_is_its_own_damping():
 # --------------------------------------------------------------------------
 # Bags
 
-def write_bag(path, trajectory, every: int = 10):
+def write_bag(path, trajectory, every: int = 10,
+              topics=('/joint_states', '/reaction_wrench')):
     """A bag like `record` writes, from a simulate() trajectory, at 100 Hz."""
     bag = BagWriter(path)
     types = bag.types.types
     Time, Header = types['builtin_interfaces/msg/Time'], types['std_msgs/msg/Header']
     Vector3 = types['geometry_msgs/msg/Vector3']
-    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState', [qos(True, False)])
-    bag.add_topic('/reaction_wrench', 'geometry_msgs/msg/WrenchStamped', [qos(True, False)])
+    kinds = {'/joint_states': 'sensor_msgs/msg/JointState',
+             '/reaction_wrench': 'geometry_msgs/msg/WrenchStamped'}
+    for topic in topics:
+        bag.add_topic(topic, kinds[topic], [qos(True, False)])
     for k in range(0, trajectory.t.size, every):
         ns = round(trajectory.t[k] * 1e9)
         header = Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id='')
@@ -134,7 +137,8 @@ def write_bag(path, trajectory, every: int = 10):
                 force=Vector3(x=0.0, y=trajectory.R_y[k], z=trajectory.R_z[k]),
                 torque=Vector3(x=0.0, y=0.0, z=0.0)))
         for topic, msg in (('/joint_states', joint), ('/reaction_wrench', wrench)):
-            bag.write(topic, ns, bytes(bag.types.serialize_cdr(msg, msg.__msgtype__)))
+            if topic in topics:
+                bag.write(topic, ns, bytes(bag.types.serialize_cdr(msg, msg.__msgtype__)))
     bag.close()
 
 
@@ -157,6 +161,29 @@ def test_bag_figure_draws_the_messages(bag):
     assert np.array_equal(by_panel['x'].y, trajectory.x[sampled])
     assert np.array_equal(by_panel['R_y'].y, trajectory.R_y[sampled])
     assert np.array_equal(by_panel['path'].y, np.abs(trajectory.x[sampled]))
+    # Seen from above the bead is on the far side of the shaft while x < 0 (transient I
+    # swings through both halves of the rod in 3 s).
+    x, theta = trajectory.x[sampled], trajectory.theta[sampled]
+    assert (x < 0).any() and (x > 0).any()
+    far_side = np.angle(np.exp(1j * (by_panel['path'].t - theta)))
+    assert np.allclose(np.abs(far_side[x < 0]), np.pi) and np.allclose(far_side[x > 0], 0.0)
+
+
+def test_a_bag_of_reaction_wrench_only_gets_the_scenario_model_over_its_span(tmp_path,
+                                                                              capsys):
+    """Before, its --scenario failed with 'max() arg is an empty sequence'."""
+    trajectory = simulate(load_scenario('transient_i').params, 2.0)
+    write_bag(tmp_path / 'wrench', trajectory, topics=('/reaction_wrench',))
+    fig, curves = plot.build(str(tmp_path / 'wrench'), 'transient_i')
+    assert_each_curve_is_drawn(fig, curves)
+    assert {c.panel for c in curves if c.source == 'bag'} == {'R_y'}
+    marker = next(c for c in curves if c.source == 'closed_form' and c.panel == 'R_y')
+    assert marker.t[-1] == pytest.approx(2.0)
+    assert np.max(np.abs(marker.y - np.interp(marker.t, trajectory.t, trajectory.R_y))) < 1e-4
+    plot.main([str(tmp_path / 'wrench'), '--scenario', 'transient_i',
+               '-o', str(tmp_path / 'w.png')])
+    out, err = capsys.readouterr()
+    assert 'wrote' in out and err == ''  # no x to compare: no warning
 
 
 def test_bag_with_the_scenario_closed_form(bag):

@@ -22,6 +22,56 @@ needs_rclpy = pytest.mark.skipif(importlib.util.find_spec('rclpy') is None,
                                  reason='rclpy not installed')
 
 
+def test_the_bag_keeps_each_topics_offered_qos_and_reads_only_the_topics_asked(tmp_path):
+    """ros2 bag play offers the stored QoS again: a reliable topic stored as best effort
+    would not reach a reliable subscriber on replay, a latched one stored volatile would
+    not reach a late joiner."""
+    from rosbags.interfaces import QosDurability, QosReliability
+
+    from blade_osc.record import BagWriter, qos
+    bag = BagWriter(tmp_path / 'bag')
+    Time = bag.types.types['builtin_interfaces/msg/Time']
+    clock = bag.types.types['rosgraph_msgs/msg/Clock'](clock=Time(sec=1, nanosec=0))
+    cdr = bytes(bag.types.serialize_cdr(clock, clock.__msgtype__))
+    bag.add_topic('/latched', 'rosgraph_msgs/msg/Clock', [qos(True, True, 1)])
+    bag.add_topic('/stream', 'rosgraph_msgs/msg/Clock', [qos(False, False, 10)])
+    for topic in ('/latched', '/stream'):
+        bag.write(topic, 1_000_000_000, cdr)
+    bag.close()
+    with Reader(tmp_path / 'bag') as reader:
+        offered = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    (latched,), (stream,) = offered['/latched'], offered['/stream']
+    assert (latched.reliability, latched.durability, latched.depth) == (
+        QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, 1)
+    assert (stream.reliability, stream.durability, stream.depth) == (
+        QosReliability.BEST_EFFORT, QosDurability.VOLATILE, 10)
+    assert [m[0] for m in read_bag(tmp_path / 'bag', ['/stream'])] == ['/stream']
+    assert list(read_bag(tmp_path / 'bag', ['/absent'])) == []  # not every topic
+    assert sorted(m[0] for m in read_bag(tmp_path / 'bag')) == ['/latched', '/stream']
+
+
+@needs_rclpy
+def test_the_subscription_matches_every_publisher_and_the_bag_keeps_each_offer():
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosbags.interfaces import QosDurability, QosReliability
+
+    from blade_osc.record_node import HISTORY_DEPTH, recording_qos
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    stream = QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+    subscription, offered = recording_qos([latched])
+    assert (subscription.reliability, subscription.durability, subscription.depth) == (
+        ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL, HISTORY_DEPTH)
+    # One best-effort, volatile writer among them: a reader that asks for less matches both.
+    subscription, offered = recording_qos([latched, stream])
+    assert (subscription.reliability, subscription.durability) == (
+        ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE)
+    assert [(o.reliability, o.durability, o.depth) for o in offered] == [
+        (QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, 1),
+        (QosReliability.BEST_EFFORT, QosDurability.VOLATILE, 7)]
+
+
 def test_existing_output_is_refused(tmp_path):
     result = subprocess.run([sys.executable, '-m', 'blade_osc.record_node', '-o', str(tmp_path)],
                             capture_output=True, text=True, timeout=120, cwd=rp.REPO)

@@ -691,3 +691,20 @@ def test_random_command_streams_with_every_extension_on(end_stop, dt):
         if em.mode == 'torque' and em.command > 0.0:
             assert em.omega()[0] >= 0.0  # every omega_cmd here is >= 0
     assert em.integrator.richer.capped_steps == 0
+
+
+def test_a_coupled_shaft_torque_has_the_signs_of_the_torque_law():
+    """Positive brakes against the rotation and holds at rest; negative drives along it,
+    and from rest towards +z (omega_law.torque_law's senses)."""
+    from blade_osc.richer_model import ShaftTorque, shaft_torque
+    assert shaft_torque(2.0, 0.3) == ShaftTorque(-0.3, True)
+    assert shaft_torque(-2.0, 0.3) == ShaftTorque(0.3, True)
+    assert shaft_torque(0.0, 0.3) == ShaftTorque(0.0, True)
+    assert shaft_torque(2.0, -0.3) == ShaftTorque(0.3, False)
+    assert shaft_torque(-2.0, -0.3) == ShaftTorque(-0.3, False)
+    assert shaft_torque(0.0, -0.3) == ShaftTorque(0.3, False)
+    # From rest, the drive spins the coupled shaft up about +z, as the uncoupled one does.
+    p = RigParams(couple_shaft=True, omega0=0.0, brake_torque=-0.3, x0=0.1, v0=0.0)
+    coupled = simulate(p, 1.0)
+    uncoupled = simulate(p.replace(couple_shaft=False), 1.0)
+    assert coupled.omega[-1] > 0.2 and uncoupled.omega[-1] == pytest.approx(0.3)

@@ -82,10 +82,24 @@ def test_cli_refuses_bad_arguments_with_the_reason(args, reason, tmp_path, capsy
     assert not (tmp_path / 'sweep.csv').exists()
 
 
+@pytest.mark.parametrize('args, reason', [
+    (['--t-end', '-1'], 't_end = -1.0 s: must be a finite number > 0'),
+    (['--dt', '0'], 'dt = 0.0 s: must be a finite number in (0, t_end]'),
+    (['--workers', '0'], 'workers = 0: must be >= 1'),
+])
+def test_cli_refuses_a_bad_run_before_it_creates_the_output(args, reason, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        sweep.main([*args, '--k2', '10', '--q', '0.1', '--damping', '1',
+                    '-o', str(tmp_path / 'out')])
+    assert exit_.value.code == 2 and reason in capsys.readouterr().err
+    assert not (tmp_path / 'out').exists()  # before, an empty directory was left behind
+
+
 @pytest.mark.parametrize('axes, match', [
     (((), (0.1,), (1.0,)), 'k2 = \\(\\): needs one or more finite values'),
     (((1.0,), (0.1, math.nan), (1.0,)), 'q = .*needs one or more finite values'),
     (((1.0,), (0.1,), (2.0, 1.0)), 'damping = .*values must increase'),
+    (((1.0, 1.0), (0.1,), (1.0,)), 'k2 = .*values must increase \\(and not repeat\\)'),
 ])
 def test_grid_raises_on_bad_axes(axes, match):
     with pytest.raises(ValueError, match=match):
@@ -96,6 +110,7 @@ def test_cli_takes_a_negative_start_after_a_space():
     assert sweep._join_negative_values(['--q', '-0.2:0.2:9', '--k2', '-1,2', '-o', 'x']) == \
         ['--q=-0.2:0.2:9', '--k2=-1,2', '-o', 'x']
     assert sweep._join_negative_values(['--q', '--k2', '1']) == ['--q', '--k2', '1']
+    assert sweep._join_negative_values(['--q', '-.5:.5:3']) == ['--q=-.5:.5:3']
 
 
 def test_grid_points_cover_the_product_damping_slowest():
@@ -299,6 +314,28 @@ def test_figure_marks_every_point(base, serial):
         assert sum(len(line.get_xdata()) for line in ax.get_lines()
                    if line.get_markerfacecolor() == 'white') == oscillatory
     assert set(sweep.paper_transients(base)) == {'I', 'II', 'III', 'IV', 'V'}
+    # Only a base that differs from them in k2, damping and brake torque alone has them on
+    # its map: on another shaft speed their (k2, q) would be other rigs.
+    assert sweep.paper_transients(base.replace(omega0=5.0)) == {}
+
+
+def test_figure_draws_the_critical_k2_and_the_ry_limit_contour(base, serial):
+    """The dashed line sits where the discriminant crosses 0, k2 = m (omega0^2 +
+    (A/2)^2), per damping column; the contour where peak |R_y| = ry_limit."""
+    grid = SweepGrid((0.0, 5.0, 10.0, 15.0), (0.05, 0.1, 0.15), (2.0,))
+    results = sweep.run_sweep(grid, base, T_END, DT, workers=1)
+    for r in results:
+        assert (r.discriminant > 0) == (r.k2 > 10.0)  # A = 2: k2 = 9 + 1
+    peaks = sorted(r.peak_abs_R_y for r in results)
+    limit = (peaks[0] + peaks[-1]) / 2
+    fig = sweep.figure(results, grid, base, T_END, 'test', ry_limit=limit)
+    top, bottom = [ax for ax in fig.axes if ax.get_label() != '<colorbar>'][:2]
+    for ax in (top, bottom):
+        dashed = [line.get_xdata()[0] for line in ax.get_lines() if line.get_linestyle() == '--']
+        assert dashed == [pytest.approx(base.mass * (base.omega0 ** 2 + 1.0))]
+    contours = [c for c in bottom.collections if hasattr(c, 'levels')]
+    assert [list(c.levels) for c in contours] == [[limit]]
+    assert not [c for c in top.collections if hasattr(c, 'levels')]
 
 
 def test_console_script_end_to_end(tmp_path):
