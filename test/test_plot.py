@@ -12,7 +12,7 @@ import pytest
 
 from blade_osc import plot
 from blade_osc.closed_form import closed_form
-from blade_osc.record import BagWriter, qos
+from blade_osc.record import BagWriter, qos, read_bag
 from blade_osc.scenarios import load_scenario
 from blade_osc.simulate import simulate
 
@@ -224,6 +224,30 @@ def test_bag_mismatch_stops_at_the_bags_end_stop():
     back = [plot.Curve('x', 'bag', 'run', np.concatenate((t, t)), np.concatenate((held, held))),
             curves[1]]
     assert plot.bag_mismatch(back, 1.5) is None  # a bag across a ~/reset: not compared
+    # A bag that starts on the stop has no free stretch to compare (not the whole bag).
+    on_stop = [plot.Curve('x', 'bag', 'run', t, np.ones(t.size)), curves[1]]
+    assert plot.bag_mismatch(on_stop, 1.0) is None
+
+
+def test_a_namespaced_bag_and_a_given_half_length_are_drawn(tmp_path):
+    """bag_curves reads joint_states and reaction_wrench in any namespace (a rig run
+    under -r __ns:=/rig1), and --half-length replaces the scenario's L in the limits."""
+    trajectory = simulate(load_scenario('transient_i').params, 1.0)
+    write_bag(tmp_path / 'ns', trajectory)
+    renamed = tmp_path / 'rig1'
+    bag = BagWriter(renamed)
+    for topic, msgtype, _, msg in read_bag(tmp_path / 'ns'):
+        if ('/rig1' + topic) not in bag.connections:
+            bag.add_topic('/rig1' + topic, msgtype, [qos(True, False)])
+        bag.write('/rig1' + topic, 0, bytes(bag.types.serialize_cdr(msg, msgtype)))
+    bag.close()
+    fig, curves = plot.build(str(renamed), 'transient_i', half_length=2.5)
+    by_panel = {c.panel: c for c in curves if c.source == 'bag'}
+    assert set(by_panel) == {'x', 'R_y', 'path'}
+    assert np.array_equal(by_panel['x'].y, trajectory.x[::10])
+    limits = [c for c in curves if c.source == 'limit']
+    assert sorted({float(c.y[0]) for c in limits if c.panel == 'x'}) == [-2.5, 2.5]
+    assert {float(c.y[0]) for c in limits if c.panel == 'path'} == {2.5}
 
 
 @pytest.mark.parametrize('every', [10, 50])  # 100 Hz, 20 Hz
@@ -269,6 +293,8 @@ def test_command_line(bag, tmp_path, capsys):
     (['--half-length', 'nan'], 'argument --half-length: nan: must be a finite number > 0'),
     (['--ry-limit', 'nan'], 'argument --ry-limit: nan: must be a finite number > 0'),
     (['--ry-limit', '-3'], 'argument --ry-limit: -3: must be a finite number > 0'),
+    (['--half-length', '0'], 'argument --half-length: 0: must be a finite number > 0'),
+    (['--ry-limit', '0'], 'argument --ry-limit: 0: must be a finite number > 0'),
 ])
 def test_bad_numbers_are_refused_before_drawing(args, words, tmp_path, capsys):
     """A NaN L ended in a matplotlib traceback, and a NaN limit was drawn as
