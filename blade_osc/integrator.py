@@ -87,40 +87,44 @@ def rk4_angle(theta, w1, w2, w3, h):
 
 # Fixed-step RK4 multiplies a mode exp(lambda t) by R(lambda dt) = 1 + z + z^2/2 + z^3/6 +
 # z^4/24 per step; |R| <= 1 holds on the whole left half-disk |z| <= 2.6156 (computed), so
-# a rig whose damped or neutral modes stay within STABLE_REACH / dt cannot be amplified by
+# a rig whose damped or neutral modes stay within STABLE_REACH / dt is never amplified by
 # the stepping. Past it the state is noise growing every step: k2 = 1e7 N/m at 1 kHz gave
-# an end-stop "hit" 12 ms into transient I and |R_y| 22 kN (the sweep's rows, seen).
+# an end-stop "hit" 12 ms into transient I and |R_y| 22 kN (the sweep's rows, seen). This
+# is stability only: well inside it RK4 still damps a fast oscillation by |R| per step
+# (0.5 at 2.45); accuracy needs |lambda| dt far smaller (1e-10 here at ~0.003).
 STABLE_REACH = 2.5
 
 
-def step_problem(params: RigParams, dt: float, omega_max: float = 0.0,
-                 reach: float = STABLE_REACH) -> str | None:
-    """Why fixed-step RK4 at dt cannot follow this rig's fastest mode, or None.
+def step_problem(params: RigParams, dt: float, omega_max: float = 0.0) -> str | None:
+    """Why fixed-step RK4 at dt would amplify a mode this rig damps or keeps, or None.
 
-    The modes are those of x'' + A x' + (k2/m - omega^2) x = f and of z'' + (k1/m) z = -g.
-    Each one the rig damps or keeps (Re lambda <= 0) must have |lambda| dt <= STABLE_REACH,
-    and one that oscillates |lambda| dt <= reach (<= STABLE_REACH): an oscillation's phase
-    errors add up step after step, while a fast decaying mode's die out with it. Over
-    omega in [0, omega_max] the bead's oscillation is fastest at omega = 0 and its decay
-    at omega_max, so those two are checked; the mode the rotation grows (x flung out) is
-    never faster than the decaying one (their sum is -A <= 0)."""
+    The modes are those of x'' + A x' + (k2/m - omega^2) x = f and of z'' + (k1/m) z = -g;
+    each with Re lambda <= 0 must have |lambda| dt <= STABLE_REACH. Over omega in
+    [0, omega_max] the bead's oscillation is fastest at omega = 0 and its decay at
+    omega_max, so those two are checked; the mode the rotation grows (x flung out) is
+    never faster than the decaying one (their sum is -A <= 0). A coupled shaft trades
+    speed with the bead: about an orbit at x != 0 the radial stiffness gains up to 4
+    omega^2, so sqrt(k2/m + 3 omega_max^2) is checked too (omega itself can then pass
+    omega_max as the bead moves in; that is not bounded here)."""
     A, K0 = params.damping_rate, params.k2 / params.mass
     modes = []
     for omega in sorted({0.0, abs(omega_max)}):
         root = cmath.sqrt(A * A / 4 - (K0 - omega * omega))
         for lam in (-A / 2 - root, -A / 2 + root):
             modes.append((lam, f'the bead at omega = {omega:g} rad/s'))
+    if params.couple_shaft:
+        modes.append((1j * math.sqrt(K0 + 3 * omega_max * omega_max),
+                      f'the bead on the coupled shaft at omega = {abs(omega_max):g} rad/s'))
     modes.append((1j * math.sqrt(params.k1 / params.mass), 'the hub on k1'))
-    excess, lam, where = max(((abs(lam) * dt / (reach if lam.imag else STABLE_REACH), lam, where)
-                              for lam, where in modes if lam.real <= 0.0),
-                             key=lambda mode: mode[0])
-    if excess <= 1.0:
+    lam, where = max(((lam, where) for lam, where in modes if lam.real <= 0.0),
+                     key=lambda mode: abs(mode[0]))
+    if abs(lam) * dt <= STABLE_REACH:
         return None
     kind = 'an oscillation' if lam.imag else 'a decay'
     return (f'{where} has {kind} at {abs(lam):.4g} 1/s (k2 = {params.k2:g} N/m, damping = '
             f'{params.damping:g} N*s/m, k1 = {params.k1:g} N/m, mass = {params.mass:g} kg): '
-            f'|lambda| dt = {abs(lam) * dt:.3g} at dt = {dt:g} s, past the '
-            f'{(reach if lam.imag else STABLE_REACH):g} within which fixed-step RK4 follows it')
+            f'|lambda| dt = {abs(lam) * dt:.4g} at dt = {dt:g} s, past the {STABLE_REACH:g} '
+            'within which fixed-step RK4 does not amplify it')
 
 
 class RigIntegrator:

@@ -38,12 +38,11 @@ STATUS_NAMES = ('blade_monitor: bead position', 'blade_monitor: reaction R_y',
 # Coarse on purpose: it keeps a 2 s forecast at 400 RK4 steps (a few ms of
 # CPU). The bead's frequencies are ~3 rad/s, so RK4's error at 5 ms is far
 # below what matters here, and brentq locates the crossing inside the step.
-# A rig too fast for it is refused, not forecast wrongly: its oscillations
-# must stay within FORECAST_REACH / FORECAST_STEP = 200 1/s, at most a radian
-# per step (the default rig's is 3.2 1/s), its decays within RK4's stability,
-# 500 1/s (the rotation's is 100 1/s at max_omega; integrator.step_problem).
+# A rig whose modes those steps would amplify is refused rather than forecast
+# into noise: faster than STABLE_REACH / FORECAST_STEP = 500 1/s
+# (integrator.step_problem; the default rig's are 3.2 1/s, the rotation's
+# 100 1/s at max_omega).
 FORECAST_STEP = 0.005  # s of sim time
-FORECAST_REACH = 1.0
 # s, steady: how long a report of the rig's latch may hold true after this
 # monitor released its own before it counts as a latch this monitor does not
 # hold. An echo of its own (a report sent before the release, delivered after
@@ -132,10 +131,10 @@ class MonitorConfig:
         if problem:
             raise ValueError(problem)
         problem = (self.forecast_horizon > 0.0 and step_problem(
-            self.rig, FORECAST_STEP, max(self.rig.omega0, self.max_omega), FORECAST_REACH))
+            self.rig, FORECAST_STEP, max(self.rig.omega0, self.max_omega)))
         if problem:
-            raise ValueError(f"{problem}: the forecast's steps; lower max_omega or change "
-                             'the rig (forecast_horizon 0 turns the forecast off)')
+            raise ValueError(f'{problem}: at the forecast\'s 5 ms steps (change the rig or '
+                             'max_omega, or turn the forecast off with forecast_horizon 0)')
         # The sim's samples come every 1/publish_rate s of sim time, so at
         # least that far apart on the wall clock at real_time_factor <= 1:
         # below one period every sample is stale before the next comes (the

@@ -45,16 +45,13 @@ def scenario_names() -> list[str]:
 
 def read_ros_parameters(path: Path, node_name: str = 'blade_sim') -> dict:
     """The parameters a ROS parameter file gives node `node_name`: its
-    `/**: ros__parameters:` section, overridden by its own `node_name:` (or
-    `/node_name:`) one; a file must have one of them."""
+    `/**: ros__parameters:` section, overridden by its own `node_name:` one."""
     with open(path, encoding='utf-8') as stream:
         document = yaml.safe_load(stream)
-    sections = ('/**', node_name, '/' + node_name)
-    if not isinstance(document, dict) or not set(sections) & set(document):
-        raise ValueError(f'{path}: expected a "/**: ros__parameters:" mapping '
-                         f'(or a "{node_name}:" one)')
+    if not isinstance(document, dict) or '/**' not in document:
+        raise ValueError(f'{path}: expected a "/**: ros__parameters:" mapping')
     values = {}
-    for section in sections:
+    for section in ('/**', node_name):
         entries = (document.get(section) or {}).get('ros__parameters', {})
         if not isinstance(entries, dict):
             raise ValueError(f'{path}: {section}: ros__parameters must be a mapping')

@@ -469,6 +469,13 @@ class SimRig(Entities):
     def _apply_parameters(self, changes) -> None:
         if not self._ready:
             return
+        # The limits first: the new rig was checked against them (an atomic change of
+        # both), and set_params checks it again, against the limits in force.
+        for change in changes:
+            if change.name == 'max_angular_accel':
+                self.emulator.set_max_angular_accel(change.value)
+            elif change.name in LIMIT_NAMES:
+                setattr(self.emulator.limits, change.name, change.value)
         rig = {c.name: c.value for c in changes if c.name in ALL_FIELDS}
         if rig:
             self.emulator.set_params(self.emulator.params.replace(**rig))
@@ -476,11 +483,7 @@ class SimRig(Entities):
             if waiting:
                 self.get_logger().info(f'{", ".join(waiting)} apply from the next ~/reset')
         for change in changes:
-            if change.name == 'max_angular_accel':
-                self.emulator.set_max_angular_accel(change.value)
-            elif change.name in LIMIT_NAMES:
-                setattr(self.emulator.limits, change.name, change.value)
-            elif change.name in ('real_time_factor', 'max_wakeup_rate'):
+            if change.name in ('real_time_factor', 'max_wakeup_rate'):
                 if change.name == 'real_time_factor':
                     self.pacer.real_time_factor = change.value
                 if self.wakeups is not None:

@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import sys
 
+import yaml
+
 from .params import RigParams
-from .scenarios import config_dir, read_ros_parameters
+from .scenarios import config_dir
 
 # The kinematic chain base -> shaft (rotor_joint) -> hub (lift_joint, at height H) -> rod
 # -> bead (bead_joint, along the rod's x axis). Only H and L vary; the radii are drawing
@@ -99,13 +101,33 @@ def describe(half_length: float, shaft_height: float) -> str:
                            H=repr(H), minus_H=repr(-H), half_H=repr(H / 2))
 
 
+# The sections of a parameter file that rcl gives the launch's node /blade_sim.
+MATCHING = ('/**', '/*', '/blade_sim', '/**/blade_sim')
+
+
 def dimensions(parameter_files) -> tuple[float, float]:
-    """(half_length, shaft_height) that blade_sim reads from `parameter_files` in order
-    (the later file wins, as with several --params-file; the first is config/rig.yaml,
-    which sets both)."""
-    values = {}
+    """(half_length, shaft_height) that blade_sim is given by `parameter_files` (the first
+    config/rig.yaml, which sets both), merged as rcl merges them (seen with rclpy): one
+    entry per node name in the order it first appears over the files, a later value of
+    an entry replacing the earlier one, and the node's matching entries applied in that
+    order. So a later file's "/**" beats an earlier file's "blade_sim:" unless that
+    earlier file had a "/**" section before it."""
+    entries = {}
     for path in parameter_files:
-        values.update(read_ros_parameters(path, node_name='blade_sim'))
+        with open(path, encoding='utf-8') as stream:
+            document = yaml.safe_load(stream)
+        if not isinstance(document, dict):
+            raise ValueError(f'{path}: expected a mapping of node names to ros__parameters')
+        for name, section in document.items():
+            values = section.get('ros__parameters', {}) if isinstance(section, dict) else None
+            if not isinstance(values, dict):
+                raise ValueError(f'{path}: {name}: ros__parameters must be a mapping')
+            key = name if str(name).startswith('/') else f'/{name}'
+            entries.setdefault(key, {}).update(values)
+    values = {}
+    for name, entry in entries.items():
+        if name in MATCHING:
+            values.update(entry)
     return values['half_length'], values['shaft_height']
 
 

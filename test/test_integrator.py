@@ -827,21 +827,40 @@ def test_a_rig_faster_than_the_step_is_refused_with_its_mode(changes, dt, where)
     assert np.max(np.abs(trajectory.x - x_ref)) <= 1e-6 * np.max(np.abs(x_ref))
 
 
-def test_the_reach_is_where_the_stepping_starts_to_amplify():
-    """Just inside the reach an undamped spring keeps its amplitude; well past RK4's
-    boundary (what the check refuses) the state grew a hundredfold in 50 steps: before,
-    k2 = 1e7 N/m at 1 kHz 'hit' the end stop 12 ms into transient I."""
+@pytest.mark.parametrize('z', [0.99 * 2.5, 3.0])
+def test_the_integrator_multiplies_an_undamped_spring_by_r_of_z_each_step(z):
+    """What step_problem reasons about is this integrator: on x'' = -beta^2 x each step
+    multiplies the amplitude hypot(x, x'/beta) by |R(i beta dt)| exactly (both modes have
+    it), so it decays inside the reach (RK4 damps, |R| = 0.502 at 2.475) and grows past
+    2.828 on the imaginary axis (|R| = 1.505 at 3): before, k2 = 1e7 N/m at 1 kHz 'hit'
+    the end stop 12 ms into transient I."""
     from blade_osc.integrator import STABLE_REACH, step_problem
     dt = 1e-3
-    inside = RigParams(k2=(0.99 * STABLE_REACH / dt) ** 2, damping=0.0, x0=0.01, v0=0.0)
-    assert step_problem(inside, dt) is None
-    integrator = RigIntegrator(inside, dt, omega_law=OmegaRamp(0.0, 0.0, 0.0))
-    for _ in range(50):
+    beta = z / dt
+    p = RigParams(k2=beta ** 2, damping=0.0, x0=0.01, v0=0.0)
+    assert (step_problem(p, dt) is None) == (z <= STABLE_REACH)
+    integrator = RigIntegrator(p, dt, omega_law=OmegaRamp(0.0, 0.0, 0.0))
+    for _ in range(20):
         integrator.step()
-    assert abs(integrator.state[1]) <= 0.01
-    outside = inside.replace(k2=(3.0 / dt) ** 2)  # past 2.828 on the imaginary axis
-    assert step_problem(outside, dt) is not None
-    integrator = RigIntegrator(outside, dt, omega_law=OmegaRamp(0.0, 0.0, 0.0))
-    for _ in range(50):
-        integrator.step()
-    assert abs(integrator.state[1]) > 100 * 0.01
+    amplification = abs(1 + 1j * z * (1 + 1j * z / 2 * (1 + 1j * z / 3 * (1 + 1j * z / 4))))
+    amplitude = math.hypot(integrator.state[1], integrator.state[2] / beta)
+    assert amplitude == pytest.approx(0.01 * amplification ** 20, rel=1e-9)
+    assert (amplification < 0.51) if z < STABLE_REACH else (amplification > 1.5)
+
+
+def test_a_coupled_shafts_orbit_is_checked_with_its_stiffer_radial_mode():
+    """A free coupled shaft at 2000 rad/s with J_z = 0.01 kg m^2: about the orbit the
+    radial stiffness is k2/m + 3 omega^2 (4000 1/s), past 2.5/dt at 1 kHz, where the
+    prescribed-omega modes (2000 1/s) pass; stepped anyway at 1 kHz, omega ran to -9222
+    rad/s and the bead off the rod in 7 ms. At 0.1 ms it holds the orbit."""
+    from blade_osc.integrator import step_problem
+    p = RigParams(couple_shaft=True, shaft_inertia=0.01, omega0=2000.0, brake_torque=0.0,
+                  k2=4e6, damping=0.0, x0=0.5, v0=0.01)
+    assert step_problem(p.replace(couple_shaft=False), 1e-3, 2000.0) is None
+    problem = step_problem(p, 1e-3, 2000.0)
+    assert problem.startswith('the bead on the coupled shaft at omega = 2000 rad/s has an '
+                              'oscillation at 4000 1/s'), problem
+    with pytest.raises(ValueError, match='coupled shaft'):
+        simulate(p, 0.05, 1e-3)
+    fine = simulate(p, 0.05, 1e-4)
+    assert fine.t_exit is None and np.max(np.abs(fine.x - 0.5)) < 1e-5

@@ -679,7 +679,9 @@ def test_random_command_streams_with_every_extension_on(end_stop, dt):
     state stays finite and on the rod, a stopped brake never reverses."""
     rng = np.random.default_rng(11)
     p = STICK_SLIP.replace(incline=0.2, couple_shaft=True, friction_static=0.4)
-    em = Emulator(p, dt, Limits(end_stop=end_stop, restitution=0.6))
+    # max_omega 10 rad/s (the commands ask up to 6): at the default 100 the coupled shaft's
+    # orbit mode, sqrt(k2/m + 3 omega^2) = 173 1/s, is too fast for 20 ms steps.
+    em = Emulator(p, dt, Limits(end_stop=end_stop, restitution=0.6, max_omega=10.0))
     for _ in range(300):
         if rng.random() < 0.5:
             assert em.command_brake_torque(float(rng.uniform(-3.0, 3.0))) is None

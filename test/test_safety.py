@@ -107,11 +107,13 @@ def test_defaults_match_config_rig_yaml():
     # Shorter than two publish periods: stale between samples, latched for good.
     ({'publish_rate': 1, 'stale_timeout': 0.5}, ['stale_timeout = 0.5', '2/publish_rate = 2']),
     ({'stale_timeout': 0.015}, ['stale_timeout = 0.015', '0.02 s']),
-    # Faster than the forecast's 5 ms RK4 steps follow (200 1/s): refused, not mis-forecast.
-    ({'k2': 1e5}, ['the bead at omega = 0 rad/s has an oscillation', "the forecast's steps",
-                   'forecast_horizon 0']),
-    ({'k1': 1e5}, ['the hub on k1', "the forecast's steps"]),
-    ({'max_omega': 600.0}, ['the bead at omega = 600 rad/s has a decay', 'lower max_omega']),
+    # Modes the forecast's 5 ms RK4 steps would amplify (past 500 1/s): refused, not
+    # forecast into noise.
+    ({'k2': 1e6}, ['the bead at omega = 0 rad/s has an oscillation at 1000 1/s',
+                   "the forecast's 5 ms steps", 'forecast_horizon 0']),
+    ({'k1': 1e6}, ['the hub on k1', "the forecast's 5 ms steps"]),
+    ({'max_omega': 600.0}, ['the bead at omega = 600 rad/s has a decay', 'max_omega']),
+    ({'couple_shaft': True, 'max_omega': 300.0}, ['the bead on the coupled shaft at omega = 300']),
 ])
 def test_bad_configuration_refused_with_reason(changes, words):
     with pytest.raises(ValueError) as error:
@@ -120,15 +122,13 @@ def test_bad_configuration_refused_with_reason(changes, words):
         assert word in str(error.value)
 
 
-def test_a_rig_the_forecast_follows_is_accepted_up_to_its_reach():
-    from blade_osc.safety import FORECAST_REACH, FORECAST_STEP
-    fastest = FORECAST_REACH / FORECAST_STEP  # 1/s
-    assert MonitorConfig().replace(k2=0.99 * fastest ** 2, damping=0.0, max_omega=3.0)
-    # A decay needs only stability: the rotation's -omega - A/2 up to 2.5 / 5 ms.
-    assert MonitorConfig().replace(max_omega=480.0)
-    assert MonitorConfig().max_omega == 100.0  # the default rig and limits pass
-    # Without a forecast there is nothing to follow.
-    assert MonitorConfig().replace(forecast_horizon=0.0, k2=1e5).rig.k2 == 1e5
+def test_a_rig_the_forecast_steps_do_not_amplify_is_accepted():
+    """Up to 500 1/s at 5 ms: the hub's 316 1/s (k1 = 1e5 N/m), the rotation's decay at
+    max_omega 480 rad/s; and anything without a forecast."""
+    assert MonitorConfig().replace(k1=1e5).rig.k1 == 1e5
+    assert MonitorConfig().replace(max_omega=480.0).max_omega == 480.0
+    assert MonitorConfig().replace(couple_shaft=True).rig.couple_shaft  # sqrt(10 + 3e4) 1/s
+    assert MonitorConfig().replace(forecast_horizon=0.0, k2=1e6).rig.k2 == 1e6
 
 
 @pytest.mark.parametrize('rate, timeout', [(200.0, 0.01), (100.0, 0.02), (1.0, 2.0)])

@@ -40,7 +40,7 @@ rclpy = pytest.importorskip('rclpy')
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter, parameter_value_to_python  # noqa: E402
@@ -179,6 +179,8 @@ class Probe:
             'pause': node.create_client(SetBool, '/blade_sim/pause'),
             'step': node.create_client(Trigger, '/blade_sim/step'),
             'set_parameters': node.create_client(SetParameters, '/blade_sim/set_parameters'),
+            'set_parameters_atomically': node.create_client(
+                SetParametersAtomically, '/blade_sim/set_parameters_atomically'),
             'get_parameters': node.create_client(GetParameters, '/blade_sim/get_parameters'),
         }
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -416,6 +418,12 @@ class Rig:
         for name, value in values.items():
             result = self.set_parameter(name, value)
             assert result.successful, f'{name} = {value!r} refused: {result.reason}'
+
+    def set_parameters_atomically(self, **values):
+        request = SetParametersAtomically.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()
+                        for name, value in values.items()])
+        return self.call('set_parameters_atomically', request).result
 
     def get_parameters(self, *names) -> dict:
         response = self.call('get_parameters', GetParameters.Request(names=list(names)))
@@ -806,10 +814,26 @@ REFUSED_PARAMETERS = [
     ('max_brake_torque', 0.1, None, 'the starting command must satisfy'),  # I's 0.3 N*m
     ('omega0', 150.0, None, 'omega0 <= max_omega'),
     # Faster than RK4 at the 1 ms step follows: refused, never integrated into noise.
-    ('k2', 1e7, None, 'within which fixed-step RK4 follows it: raise integration_rate'),
+    ('k2', 1e7, None, 'RK4 does not amplify it: raise integration_rate'),
     ('k1', 1e7, None, 'the hub on k1'),
     ('max_omega', 3000.0, None, 'the bead at omega = 3000 rad/s'),
 ]
+
+
+def test_an_atomic_change_of_the_rig_and_its_limits_is_applied_as_checked(rig):
+    """damping 200 N*s/m with max_omega 100 rad/s is checked and accepted as one change;
+    applied rig first, under the old max_omega of 2450 (a decay of 2552 1/s at 1 kHz), it
+    raised in the post-set callback and the sim exited."""
+    rig.set_parameters(max_omega=2450.0)
+    try:
+        result = rig.set_parameters_atomically(damping=200.0, max_omega=100.0)
+        assert result.successful, result.reason
+        assert rig.get_parameters('damping', 'max_omega') == {'damping': 200.0,
+                                                              'max_omega': 100.0}
+        marks = rig.restart()
+        assert rig.run_until(marks, 0.2), 'the sim stopped publishing'
+    finally:
+        rig.set_parameters(damping=1.0, max_omega=100.0)
 
 
 def test_invalid_parameter_changes_are_refused_with_a_reason(rig):

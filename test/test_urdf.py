@@ -61,25 +61,65 @@ def test_describe_refuses_a_rig_the_sim_would_refuse(half_length, height):
         describe(half_length, height)
 
 
-def test_dimensions_follow_the_parameter_files_in_order(tmp_path, capsys):
-    rig_yaml = config_dir() / 'rig.yaml'
+SECTIONS = {  # file name -> its text: the ways a user's file can give blade_sim L and H
+    'wildcard': '/**:\n  ros__parameters:\n    half_length: 3.0\n    shaft_height: 5.0\n',
+    'own': 'blade_sim:\n  ros__parameters:\n    half_length: 2.0\n',
+    'absolute': '/blade_sim:\n  ros__parameters:\n    shaft_height: 6.0\n',
+    'any_namespace': '/**/blade_sim:\n  ros__parameters:\n    shaft_height: 7.0\n',
+    'both': ('/**:\n  ros__parameters:\n    half_length: 3.5\n'
+             'blade_sim:\n  ros__parameters:\n    half_length: 4.0\n'),
+    'both_reversed': ('blade_sim:\n  ros__parameters:\n    half_length: 4.5\n'
+                      '/**:\n  ros__parameters:\n    half_length: 3.5\n'),
+    'another_node': 'blade_monitor:\n  ros__parameters:\n    half_length: 9.0\n',
+}
+ORDERS = [('wildcard',), ('own',), ('own', 'wildcard'), ('wildcard', 'own'),
+          ('absolute', 'any_namespace'), ('any_namespace', 'wildcard'), ('both',),
+          ('both_reversed',), ('both', 'wildcard'), ('both_reversed', 'wildcard'),
+          ('another_node', 'own')]
+
+
+def test_dimensions_are_what_rclpy_gives_the_node_from_the_same_files(tmp_path):
+    """The URDF's L and H are the node's: rcl merges the files by node name in order of
+    first appearance (so after rig.yaml's "/**" a node section beats any later "/**"),
+    which dimensions() must follow. Checked against rclpy itself, file order by file
+    order."""
+    import rclpy
+    from rclpy.node import Node
+    for name, text in SECTIONS.items():
+        (tmp_path / f'{name}.yaml').write_text(text)
+    for order in ORDERS:
+        files = [config_dir() / 'rig.yaml', *(tmp_path / f'{name}.yaml' for name in order)]
+        arguments = ['probe', '--ros-args']
+        for path in files:
+            arguments += ['--params-file', str(path)]
+        context = rclpy.Context()
+        rclpy.init(args=arguments, context=context)
+        try:
+            node = Node('blade_sim', context=context,
+                        automatically_declare_parameters_from_overrides=True)
+            given = (node.get_parameter('half_length').value,
+                     node.get_parameter('shaft_height').value)
+            node.destroy_node()
+        finally:
+            rclpy.shutdown(context=context)
+        assert dimensions(files) == given, order
+
+
+def test_the_command_line_writes_the_urdf_of_the_files_or_says_why_not(tmp_path, capsys):
     shorter = tmp_path / 'shorter.yaml'
     shorter.write_text('/**:\n  ros__parameters:\n    half_length: 0.5\n')
-    own = tmp_path / 'own.yaml'  # a node section only, as ros2 param dump writes it
-    own.write_text('blade_sim:\n  ros__parameters:\n    shaft_height: 4.0\n')
-    defaults = read_ros_parameters(rig_yaml)
-    height = defaults['shaft_height']
-    assert dimensions([rig_yaml]) == (defaults['half_length'], height)
-    assert dimensions([rig_yaml, shorter]) == (0.5, height)
-    assert dimensions([rig_yaml, shorter, own]) == (0.5, 4.0)
-    assert dimensions([rig_yaml, own, shorter]) == (0.5, 4.0)
+    own = tmp_path / 'own.yaml'
+    own.write_text('/blade_sim:\n  ros__parameters:\n    shaft_height: 4.0\n')
     assert main([str(shorter), str(own)]) == 0
     assert_dimensions(ET.fromstring(capsys.readouterr().out), 0.5, 4.0)
-    broken = tmp_path / 'broken.yaml'
-    broken.write_text('/**:\n  ros__parameters:\n    half_length: 0.0\n')
-    assert main([str(broken)]) == 2
-    out, err = capsys.readouterr()
-    assert out == '' and 'half_length = 0.0 m' in err
+    for text, words in (('/**:\n  ros__parameters:\n    half_length: 0.0\n', 'half_length = 0.0 m'),
+                        ('- just a list\n', 'expected a mapping of node names'),
+                        ('/**:\n  ros__parameters: 3\n', 'ros__parameters must be a mapping')):
+        broken = tmp_path / 'broken.yaml'
+        broken.write_text(text)
+        assert main([str(broken)]) == 2
+        out, err = capsys.readouterr()
+        assert out == '' and words in err, err
     assert main([str(tmp_path / 'absent.yaml')]) == 2
     assert 'absent.yaml' in capsys.readouterr().err
 
