@@ -48,7 +48,7 @@ class Limits:
 
 def rig_problem(params: RigParams, dt: float, limits: Limits) -> str | None:
     """Why the emulator cannot run this rig under these limits at step dt, or None:
-    a starting law past the limits, or a mode faster than RK4 at dt follows."""
+    a starting law past the limits, or a mode that RK4 at dt would amplify."""
     return (starting_law_problem(params, limits.max_brake_torque, limits.max_omega)
             or _step_problem(params, dt, limits))
 
@@ -145,7 +145,7 @@ class Emulator:
 
     def set_params(self, params: RigParams) -> None:
         """New coefficients from the next step; initial-state fields wait for reset().
-        A rig this step cannot follow is refused, and the old one kept."""
+        A rig with a mode this step would amplify is refused, and the old one kept."""
         problem = _step_problem(params, self.dt, self.limits)
         if problem:
             raise ValueError(problem)

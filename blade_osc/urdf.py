@@ -110,8 +110,8 @@ def dimensions(parameter_files) -> tuple[float, float]:
     config/rig.yaml, which sets both), merged as rcl merges them (seen with rclpy): one
     entry per node name in the order it first appears over the files, a later value of
     an entry replacing the earlier one, and the node's matching entries applied in that
-    order. So a later file's "/**" beats an earlier file's "blade_sim:" unless that
-    earlier file had a "/**" section before it."""
+    order. config/rig.yaml comes first, so "/**" is the first entry and a node section
+    beats a "/**" of any file."""
     entries = {}
     for path in parameter_files:
         with open(path, encoding='utf-8') as stream:

@@ -71,11 +71,12 @@ SECTIONS = {  # file name -> its text: the ways a user's file can give blade_sim
     'both_reversed': ('blade_sim:\n  ros__parameters:\n    half_length: 4.5\n'
                       '/**:\n  ros__parameters:\n    half_length: 3.5\n'),
     'another_node': 'blade_monitor:\n  ros__parameters:\n    half_length: 9.0\n',
+    'one_token': '/*:\n  ros__parameters:\n    half_length: 6.5\n',
 }
 ORDERS = [('wildcard',), ('own',), ('own', 'wildcard'), ('wildcard', 'own'),
           ('absolute', 'any_namespace'), ('any_namespace', 'wildcard'), ('both',),
           ('both_reversed',), ('both', 'wildcard'), ('both_reversed', 'wildcard'),
-          ('another_node', 'own')]
+          ('another_node', 'own'), ('one_token',), ('own', 'one_token')]
 
 
 def test_dimensions_are_what_rclpy_gives_the_node_from_the_same_files(tmp_path):
