@@ -155,14 +155,22 @@ def exit_within_step(integrator: RigIntegrator, t_before: float, before, dt: flo
     return brentq(beyond, 0.0, dt, xtol=EXIT_TIME_TOLERANCE) if beyond(dt) > 0.0 else dt
 
 
+def span_problem(t_end: float, dt: float) -> str | None:
+    """Why simulate() would refuse this t_end and dt, or None."""
+    if not (math.isfinite(t_end) and t_end > 0.0):
+        return f't_end = {t_end} s: must be a finite number > 0'
+    if not (math.isfinite(dt) and 0.0 < dt <= t_end):
+        return f'dt = {dt} s: must be a finite number in (0, t_end]'
+    return None
+
+
 def simulate(params: RigParams, t_end: float, dt: float = 1e-3,
              omega_law: OmegaRamp | None = None) -> Trajectory:
     """Integrate from t = 0 to t_end (or to the exit from the rod) at step dt,
     the last step shorter where dt does not divide t_end."""
-    if not (math.isfinite(t_end) and t_end > 0.0):
-        raise ValueError(f't_end = {t_end} s: must be a finite number > 0')
-    if not (math.isfinite(dt) and 0.0 < dt <= t_end):
-        raise ValueError(f'dt = {dt} s: must be a finite number in (0, t_end]')
+    problem = span_problem(t_end, dt)
+    if problem:
+        raise ValueError(problem)
     if omega_law is not None and omega_law.t_start != 0.0:
         raise ValueError(f'omega_law starts at t = {omega_law.t_start} s; simulate() starts at 0')
     # Whole steps of dt, then, where dt does not divide t_end, one shorter

@@ -95,7 +95,7 @@ from matplotlib.patches import Patch  # noqa: E402
 from .params import RigParams  # noqa: E402
 from .plot import positive  # noqa: E402
 from .scenarios import config_dir, load_scenario, read_ros_parameters, scenario_names  # noqa: E402
-from .simulate import simulate  # noqa: E402
+from .simulate import simulate, span_problem  # noqa: E402
 
 CHUNKS_PER_WORKER = 4  # enough to even out the load, few enough to keep overhead small
 
@@ -227,10 +227,9 @@ def run_chunk(base: RigParams, t_end: float, dt: float,
 
 def run_problem(t_end: float, dt: float, workers: int | None = None) -> str | None:
     """Why run_sweep would refuse these arguments, or None."""
-    if not (math.isfinite(t_end) and t_end > 0.0):
-        return f't_end = {t_end} s: must be a finite number > 0'
-    if not (math.isfinite(dt) and 0.0 < dt <= t_end):
-        return f'dt = {dt} s: must be a finite number in (0, t_end]'
+    problem = span_problem(t_end, dt)
+    if problem:
+        return problem
     if workers is not None and workers < 1:
         return f'workers = {workers}: must be >= 1'
     return None
